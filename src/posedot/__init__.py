@@ -1,0 +1,14 @@
+"""posedot: body-frame velocities and accelerations from motion-capture poses.
+
+Conventions, once for the package: SI units; quaternions are Hamilton,
+scalar first [w, x, y, z], rotating body -> world
+(p_world = q ⊙ [0, p_body] ⊙ q̄); world z is up; timestamps are the pose's
+capture time, float seconds or int64 nanoseconds, on any epoch.
+"""
+
+from .batch import Estimates, estimate
+from .errors import InvalidPose
+from .streaming import Rejection, StreamingEstimator, StreamUpdate
+
+__all__ = ["Estimates", "InvalidPose", "Rejection", "StreamingEstimator", "StreamUpdate", "estimate"]
+__version__ = "0.1.0"

@@ -1,0 +1,109 @@
+"""Input checks shared by the batch and streaming estimators."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InvalidPose
+from .timebase import as_keys
+
+#: Quaternions whose norm is within this of 1 are normalised; others are rejected.
+QUAT_NORM_TOLERANCE = 0.01
+QUAT_ORDERS = ("wxyz", "xyzw")
+
+
+def check_quat_order(quat_order: str) -> None:
+    if quat_order not in QUAT_ORDERS:
+        raise ValueError(f"quat_order must be 'wxyz' or 'xyzw', not {quat_order!r}")
+
+
+def to_wxyz(q: np.ndarray, quat_order: str) -> np.ndarray:
+    check_quat_order(quat_order)
+    return q[..., [3, 0, 1, 2]] if quat_order == "xyzw" else q
+
+
+def check_arrays(t, p, q, quat_order: str = "wxyz", present=None):
+    """Validate a pose sequence; return (keys, p, q as unit wxyz, present mask).
+
+    ``present`` marks the samples that carry a pose; the others are dropouts,
+    whose p and q are ignored (they may be NaN). Raises InvalidPose naming the
+    first offending sample.
+    """
+    check_quat_order(quat_order)
+    t = np.asarray(t)
+    if t.ndim != 1:
+        raise InvalidPose("shape", f"t must be one-dimensional, got shape {t.shape}")
+    n = len(t)
+    if not (np.issubdtype(t.dtype, np.integer) or np.issubdtype(t.dtype, np.floating)):
+        raise InvalidPose("time_type", f"t must be float seconds or integer nanoseconds, got dtype {t.dtype}")
+    try:
+        p = np.asarray(p, dtype=np.float64)
+        q = np.asarray(q, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidPose("type", f"p and q must be numeric arrays ({exc})") from None
+    if p.shape != (n, 3):
+        raise InvalidPose("shape", f"p must have shape ({n}, 3) to match t, got {p.shape}")
+    if q.shape != (n, 4):
+        raise InvalidPose("shape", f"q must have shape ({n}, 4) to match t, got {q.shape}")
+    if present is None:
+        present = np.ones(n, dtype=bool)
+    else:
+        present = np.asarray(present, dtype=bool)
+        if present.shape != (n,):
+            raise InvalidPose("shape", f"valid must have shape ({n},), got {present.shape}")
+    keys = as_keys(t)
+
+    def fail(reason: str, mask: np.ndarray, what: str):
+        i = int(np.flatnonzero(mask)[0])
+        raise InvalidPose(reason, what(i), index=i, t=t[i].item())
+
+    if not np.issubdtype(keys.dtype, np.integer):
+        bad = ~np.isfinite(keys)
+        if bad.any():
+            fail("nonfinite_time", bad, lambda i: f"timestamp {keys[i]} is not finite")
+    if n > 1:
+        step = np.diff(keys)
+        bad = step <= 0
+        if bad.any():
+            fail(
+                "non_increasing_time",
+                np.r_[False, bad],
+                lambda i: f"timestamp {t[i]} does not increase on the previous one ({t[i - 1]})",
+            )
+    bad = present & ~np.isfinite(p).all(axis=1)
+    if bad.any():
+        fail("nonfinite_position", bad, lambda i: f"position {p[i].tolist()} is not finite")
+    bad = present & ~np.isfinite(q).all(axis=1)
+    if bad.any():
+        fail("nonfinite_quaternion", bad, lambda i: f"quaternion {q[i].tolist()} is not finite")
+    q = to_wxyz(q, quat_order)
+    norm = np.linalg.norm(np.where(present[:, None], q, 1.0), axis=1)
+    bad = present & (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        if norm[i] == 0:
+            raise InvalidPose("zero_quaternion", "quaternion is zero", index=i, t=t[i].item())
+        raise InvalidPose(
+            "non_unit_quaternion",
+            f"quaternion norm {norm[i]:.6g} is not within {QUAT_NORM_TOLERANCE} of 1",
+            index=i,
+            t=t[i].item(),
+        )
+    return keys, p, q / norm[:, None], present
+
+
+def check_sample(t, p, q, quat_order: str = "wxyz"):
+    """Validate one pose; return (key, p (3,), unit q (4,) wxyz) or raise InvalidPose."""
+    if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)):
+        raise InvalidPose("time_type", f"t must be float seconds or integer nanoseconds, got {type(t).__name__}")
+    try:
+        p = np.asarray(p, dtype=np.float64)
+        q = np.asarray(q, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidPose("type", f"p and q must be numeric ({exc})") from None
+    if p.shape != (3,):
+        raise InvalidPose("shape", f"p must hold 3 numbers, got shape {p.shape}")
+    if q.shape != (4,):
+        raise InvalidPose("shape", f"q must hold 4 numbers, got shape {q.shape}")
+    keys, p2, q2, _ = check_arrays(np.asarray([t]), p[None], q[None], quat_order)
+    return keys[0], p2[0], q2[0]
