@@ -8,7 +8,8 @@ capture time, float seconds or int64 nanoseconds, on any epoch.
 
 from .batch import Estimates, estimate
 from .errors import InvalidPose
+from .imu import ImuReading, VirtualImu
 from .streaming import Rejection, StreamingEstimator, StreamUpdate
 
-__all__ = ["Estimates", "InvalidPose", "Rejection", "StreamingEstimator", "StreamUpdate", "estimate"]
+__all__ = ["Estimates", "ImuReading", "InvalidPose", "VirtualImu", "Rejection", "StreamingEstimator", "StreamUpdate", "estimate"]
 __version__ = "0.1.0"

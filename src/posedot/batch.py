@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .quaternion import make_continuous
-from .regression import N_FEATURES, body_frame, features, fit_windows
+from .regression import N_OUT, OUT_VALID, OUTPUTS, estimate_blocks
 from .timebase import elapsed, is_ns, span, window_bounds
 from .validation import check_arrays
 
@@ -134,55 +134,46 @@ def estimate(
     max_gap = check_settings(window, mode, max_gap, min_samples)
     keys, p, q, present = check_arrays(t, p, q, quat_order, valid)
     n = len(keys)
-    t_out = np.asarray(t).copy()
-    out = Estimates.empty(n, float(window), mode, t=t_out)
-    out.p[present] = p[present]
-    out.q[present] = q[present]
-    idx = np.flatnonzero(present)
-    if len(idx) == 0:
-        return out
     ns = is_ns(keys)
+    everywhere = bool(present.all())
+    idx = np.arange(n) if everywhere else np.flatnonzero(present)
     k = keys[idx]
     # a new segment starts after a long step or a dropout
     brk = np.zeros(len(idx), dtype=bool)
-    brk[0] = True
+    brk[:1] = True
     if len(idx) > 1:
         brk[1:] = (np.diff(k) > span(max_gap, ns)) | (np.diff(idx) > 1)
-    x = np.concatenate([p[idx], make_continuous(q[idx])], axis=1)
-    res = _estimate_segments(k, x, brk, float(window), mode, min_samples)
-    for name, val in res.items():
-        getattr(out, name)[idx] = val
-    return out
+    x = np.empty((len(idx), 7))
+    x[:, :3] = p[idx]
+    x[:, 3:] = make_continuous(q[idx])
+    rows, count = _estimate_segments(k, x, brk, float(window), mode, min_samples)
+    if not everywhere:
+        full = np.full((n, N_OUT), np.nan)
+        full[:, OUT_VALID] = 0.0
+        full[idx] = rows
+        rows = full
+        full_count = np.zeros(n, dtype=np.int64)
+        full_count[idx] = count
+        count = full_count
+    p_out, q_out = p.copy(), q.copy()
+    if not everywhere:
+        p_out[~present] = np.nan
+        q_out[~present] = np.nan
+    fields_out = {name: rows[:, 3 * j : 3 * j + 3] for j, name in enumerate(OUTPUTS)}
+    return Estimates(
+        t=np.asarray(t).copy(),
+        p=p_out,
+        q=q_out,
+        n=count,
+        valid=rows[:, OUT_VALID] > 0,
+        window=float(window),
+        mode=mode,
+        **fields_out,
+    )
 
 
-#: padded entries per group of blocks; keeps the prefix sums in cache
-_GROUP_ENTRIES = 1 << 14
-
-
-def direct_sums(keys, x, lo, hi, targets, h):
-    """Feature sums of the windows [lo[k], hi[k]) of targets[k], taken about each target itself.
-
-    Used for windows much narrower than the nominal one (at segment ends, or
-    sparse data), where shifting sums from a distant anchor would cancel digits.
-    """
-    width = int((hi - lo).max()) if len(targets) else 0
-    j = lo[:, None] + np.arange(width)[None, :]
-    inside = j < hi[:, None]
-    j = np.where(inside, j, targets[:, None])
-    u = elapsed(keys[j], keys[targets][:, None]) / h
-    y = x[j] - x[targets][:, None, :]
-    f = features(u.reshape(-1), y.reshape(-1, x.shape[1])).reshape(len(targets), width, N_FEATURES)
-    f *= inside[:, :, None]
-    return f.sum(axis=1)
-
-
-def narrow_windows(keys, lo, hi, h) -> np.ndarray:
-    """Targets whose window spans less than half the nominal window."""
-    return elapsed(keys[hi - 1], keys[lo]) < h
-
-
-def _estimate_segments(keys, x, brk, window, mode, min_samples) -> dict:
-    """Estimates for samples that all carry poses; brk marks segment starts."""
+def _estimate_segments(keys, x, brk, window, mode, min_samples):
+    """Solved rows (n, N_OUT) and window counts for samples that all carry poses; brk marks segment starts."""
     n = len(keys)
     ns = is_ns(keys)
     seg = np.cumsum(brk) - 1
@@ -191,57 +182,13 @@ def _estimate_segments(keys, x, brk, window, mode, min_samples) -> dict:
     seg_start, seg_end = starts_seg[seg], ends_seg[seg]
     back, fwd = window_reach(window, mode, ns)
     lo, hi = window_bounds(keys, seg_start, seg_end, back, fwd)
-
-    # Blocks of targets 2Δt long, each with its own anchor (a middle sample):
-    # its windows' sums are prefix sums over the samples they touch, in local
-    # coordinates, so nothing grows with the length of the sequence.
-    h = window / 2
-    since = elapsed(keys, keys[seg_start])
-    blk = np.floor(since / (2 * window)).astype(np.int64)
+    # blocks of targets 2 windows long, each with its own local frame
+    blk = np.floor(elapsed(keys, keys[seg_start]) / (2 * window)).astype(np.int64)
     new_block = brk.copy()
     new_block[1:] |= blk[1:] != blk[:-1]
-    block_of = np.cumsum(new_block) - 1
     b_start = np.flatnonzero(new_block)
     b_end = np.r_[b_start[1:], n]
-    r_lo = lo[b_start]
-    r_len = hi[b_end - 1] - r_lo
-    anchor = (b_start + b_end - 1) // 2
-    delta = elapsed(keys, keys[anchor[block_of]]) / h
-
-    out = {
-        name: np.empty((n, 3))
-        for name in ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha")
-    }
-    out["n"] = np.empty(n, dtype=np.int64)
-    out["valid"] = np.empty(n, dtype=bool)
-    nb = len(b_start)
-    per_group = max(1, _GROUP_ENTRIES // max(1, int(np.median(r_len))))
-    for g0 in range(0, nb, per_group):
-        g1 = min(nb, g0 + per_group)
-        lens = r_len[g0:g1]
-        width = int(lens.max())
-        rows = g1 - g0
-        j = r_lo[g0:g1, None] + np.arange(width)[None, :]
-        np.minimum(j, n - 1, out=j)
-        anc = anchor[g0:g1]
-        u = elapsed(keys[j], keys[anc][:, None]) / h
-        y = x[j] - x[anc][:, None, :]
-        feat = features(u.reshape(-1), y.reshape(-1, x.shape[1])).reshape(rows, width, N_FEATURES)
-        pre = np.zeros((rows, width + 1, N_FEATURES))
-        np.cumsum(feat, axis=1, out=pre[:, 1:])
-        i0, i1 = b_start[g0], b_end[g1 - 1]
-        r = block_of[i0:i1] - g0
-        base = r_lo[block_of[i0:i1]]
-        sums = pre[r, hi[i0:i1] - base] - pre[r, lo[i0:i1] - base]
-        d = delta[i0:i1].copy()
-        narrow = np.flatnonzero(narrow_windows(keys, lo[i0:i1], hi[i0:i1], h))
-        if len(narrow):
-            sums[narrow] = direct_sums(keys, x, lo[narrow + i0], hi[narrow + i0], narrow + i0, h)
-            d[narrow] = 0.0
-        fit = fit_windows(sums, d, h, min_samples)
-        state = body_frame(x[i0:i1, 3:], fit)
-        for name, val in vars(state).items():
-            out[name][i0:i1] = val
-        out["n"][i0:i1] = hi[i0:i1] - lo[i0:i1]
-        out["valid"][i0:i1] = fit.valid
-    return out
+    rows = np.empty((n, N_OUT))
+    unit = 1e-9 if ns else 1.0
+    estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, window / 2, min_samples, rows)
+    return rows, hi - lo

@@ -1,12 +1,13 @@
 """Windowed constant-acceleration regression (Sittel, Müller & Burgard 2013, Alg. 1-2).
 
-Pure functions on numpy arrays, shared by the batch and the streaming
-estimators. A window is summarised by a vector of ``N_FEATURES`` sums over its
-samples, taken in a local frame: times ``u = (t - anchor) / h`` and values
-``y = x - x_anchor`` on the 7 pose channels (px, py, pz, qw, qx, qy, qz).
-The sums are additive, so a window is a difference of prefix sums and a
-sliding window is an add/remove update. Keeping anchor and scale local keeps
-every sum O(1) in magnitude, whatever the epoch of the timestamps.
+Compiled (numba) kernels on numpy arrays, shared by the batch and the
+streaming estimators; no I/O. A window is summarised by a vector of
+``N_FEATURES`` sums over its samples, taken in a local frame: times
+``u = (t - anchor) / h`` and values ``y = x - x_anchor`` on the 7 pose
+channels (px, py, pz, qw, qx, qy, qz). The sums are additive, so a window is
+a difference of prefix sums and a sliding window is an add/remove update.
+Keeping anchor and scale local keeps every sum O(1) in magnitude, whatever
+the epoch of the timestamps.
 
 Layout of a feature vector:
 
@@ -14,29 +15,30 @@ Layout of a feature vector:
 - ``[5:26]``  Σ y_c u^m, channel-major (c = 0..6, m = 0..2)
 - ``[26:32]`` Σ y_i y_j over position pairs (residual covariance)
 - ``[32:42]`` Σ y_i y_j over quaternion pairs
+
+Layout of a solved row (``OUT_*`` slices): v, omega, a, alpha (body frame),
+v_world, a_world, then sigma of v, omega, a, alpha, then valid (1.0 / 0.0).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
 
 import numpy as np
-
-from .quaternion import to_matrix
+from numba import njit
 
 N_CHANNELS = 7
-_POS_PAIRS = [(i, j) for i in range(3) for j in range(i, 3)]
-_QUAT_PAIRS = [(i, j) for i in range(3, 7) for j in range(i, 7)]
-_PAIRS = _POS_PAIRS + _QUAT_PAIRS
-_PI = np.array([i for i, _ in _PAIRS])
-_PJ = np.array([j for _, j in _PAIRS])
+_PAIRS = [(i, j) for i in range(3) for j in range(i, 3)] + [(i, j) for i in range(3, 7) for j in range(i, 7)]
+PAIR_I = np.array([i for i, _ in _PAIRS], dtype=np.int64)
+PAIR_J = np.array([j for _, j in _PAIRS], dtype=np.int64)
 _Y0 = 5
 _YY0 = _Y0 + 3 * N_CHANNELS
-N_FEATURES = _YY0 + len(_PAIRS)
+N_PAIRS = len(_PAIRS)
+N_FEATURES = _YY0 + N_PAIRS
 
-# (row, column) of each pair's entry in the symmetric 3x3 / 4x4 covariance
-_POS_IDX = np.array(_POS_PAIRS)
-_QUAT_IDX = np.array(_QUAT_PAIRS) - 3
+OUTPUTS = ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha")
+OUT_VALID = 3 * len(OUTPUTS)
+N_OUT = OUT_VALID + 1
 
 #: A window is degenerate when det(G) < DEGENERATE_DET * G00*G11*G22, for the
 #: normal matrix G of the fit about the target time. The ratio lies in [0, 1]
@@ -44,221 +46,334 @@ _QUAT_IDX = np.array(_QUAT_PAIRS) - 3
 DEGENERATE_DET = 1e-8
 
 
-def features(u: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Per-sample feature rows for local times u (m,) and local values y (m, 7)."""
-    m = u.shape[0]
-    out = np.empty((m, N_FEATURES))
+@njit(cache=True)
+def add_features(u, y, w, out):
+    """out += w * features of one sample (local time u, local values y[7])."""
     u2 = u * u
-    out[:, 0] = 1.0
-    out[:, 1] = u
-    out[:, 2] = u2
-    out[:, 3] = u2 * u
-    out[:, 4] = u2 * u2
-    yv = out[:, _Y0:_YY0].reshape(m, N_CHANNELS, 3)
-    yv[:, :, 0] = y
-    np.multiply(y, u[:, None], out=yv[:, :, 1])
-    np.multiply(y, u2[:, None], out=yv[:, :, 2])
-    np.multiply(y[:, _PI], y[:, _PJ], out=out[:, _YY0:])
-    return out
+    out[0] += w
+    out[1] += w * u
+    out[2] += w * u2
+    out[3] += w * u2 * u
+    out[4] += w * u2 * u2
+    for c in range(N_CHANNELS):
+        yc = w * y[c]
+        out[_Y0 + 3 * c] += yc
+        out[_Y0 + 3 * c + 1] += yc * u
+        out[_Y0 + 3 * c + 2] += yc * u2
+    for k in range(N_PAIRS):
+        out[_YY0 + k] += w * y[PAIR_I[k]] * y[PAIR_J[k]]
 
 
-@dataclass
-class WindowFit:
-    """Least-squares fit of x(t) = x0 + v t + a t²/2 on each channel, about each target time."""
+@njit(cache=True)
+def prefix_sums(keys, unit, x, start, stop, t_anchor, x_anchor, inv_h, pre):
+    """pre[k] = pre[0] + Σ features of samples start .. start+k-1, about (t_anchor, x_anchor).
 
-    n: np.ndarray  # samples in the window, int (k,)
-    valid: np.ndarray  # bool (k,)
-    d1: np.ndarray  # first derivative per channel (k, 7)
-    d2: np.ndarray  # second derivative per channel (k, 7)
-    # per-sample residual covariance of the channels, (k,3,3) position and (k,4,4) quaternion
-    cov_p: np.ndarray
-    cov_q: np.ndarray
-    # covariance factors per unit residual variance: var(d1), var(d2), cov(d1, d2),
-    # cov(d1, sample at target), cov(d2, sample at target)
-    c11: np.ndarray
-    c22: np.ndarray
-    c12: np.ndarray
-    c10: np.ndarray
-    c20: np.ndarray
-
-
-def fit_windows(sums: np.ndarray, delta: np.ndarray, h: float, min_samples: int = 3) -> WindowFit:
-    """Solve the regressions of windows given by their feature sums.
-
-    sums: (k, N_FEATURES) in anchor coordinates; delta: (k,) target time in the
-    same units (u); h: time scale in seconds (u = t / h).
+    keys: timestamps (int64 ns or float s), unit: seconds per key unit. The
+    difference keys[j] - t_anchor is taken in the keys' own type (exact).
     """
-    sums = np.asarray(sums, float)
-    delta = np.asarray(delta, float)
-    k = sums.shape[0]
-    m0, m1, m2, m3, m4 = sums[:, :5].T
-    d = delta
-    dd = d * d
-    # moments about the target time (binomial shift of Σ u^k)
-    s0 = m0
-    s1 = m1 - d * m0
-    s2 = m2 - 2 * d * m1 + dd * m0
-    s3 = m3 - 3 * d * m2 + 3 * dd * m1 - dd * d * m0
-    s4 = m4 - 4 * d * m3 + 6 * dd * m2 - 4 * dd * d * m1 + dd * dd * m0
-    yv = sums[:, _Y0:_YY0].reshape(k, N_CHANNELS, 3)
-    b0 = yv[:, :, 0]
-    b1 = yv[:, :, 1] - d[:, None] * b0
-    b2 = yv[:, :, 2] - 2 * d[:, None] * yv[:, :, 1] + dd[:, None] * b0
+    y = np.empty(N_CHANNELS)
+    for j in range(start, stop):
+        k = j - start
+        for f in range(N_FEATURES):
+            pre[k + 1, f] = pre[k, f]
+        for c in range(N_CHANNELS):
+            y[c] = x[j, c] - x_anchor[c]
+        add_features((keys[j] - t_anchor) * unit * inv_h, y, 1.0, pre[k + 1])
 
-    # adjugate of G = [[s0 s1 s2] [s1 s2 s3] [s2 s3 s4]]
-    a00 = s2 * s4 - s3 * s3
-    a01 = s2 * s3 - s1 * s4
-    a02 = s1 * s3 - s2 * s2
-    a11 = s0 * s4 - s2 * s2
-    a12 = s1 * s2 - s0 * s3
-    a22 = s0 * s2 - s1 * s1
-    det = s0 * a00 + s1 * a01 + s2 * a02
-    n = np.rint(s0).astype(np.int64)
-    scale = s0 * s2 * s4
-    with np.errstate(invalid="ignore", divide="ignore"):
-        valid = (n >= max(min_samples, 3)) & (scale > 0) & (det > DEGENERATE_DET * scale)
-        inv = np.where(valid, 1.0 / np.where(valid, det, 1.0), np.nan)
 
-    # coefficients beta_m of (u - delta)^m, per channel
-    beta1 = (a01[:, None] * b0 + a11[:, None] * b1 + a12[:, None] * b2) * inv[:, None]
-    beta2 = (a02[:, None] * b0 + a12[:, None] * b1 + a22[:, None] * b2) * inv[:, None]
-    beta0 = (a00[:, None] * b0 + a01[:, None] * b1 + a02[:, None] * b2) * inv[:, None]
+@njit(cache=True)
+def direct_sums(keys, unit, x, lo, hi, i, inv_h, out):
+    """Sums of window [lo, hi) about its own target i.
 
-    # residual sums of squares and cross products: Σ y_i y_j - β_i · b_j
-    rss = sums[:, _YY0:] - (
-        beta0[:, _PI] * b0[:, _PJ] + beta1[:, _PI] * b1[:, _PJ] + beta2[:, _PI] * b2[:, _PJ]
-    )
-    dof = n - 3
-    with np.errstate(invalid="ignore", divide="ignore"):
-        var = rss / np.where(dof > 0, dof, np.nan)[:, None]
-    cov_p = np.empty((k, 3, 3))
-    cov_q = np.empty((k, 4, 4))
-    npos = len(_POS_PAIRS)
-    cov_p[:, _POS_IDX[:, 0], _POS_IDX[:, 1]] = var[:, :npos]
-    cov_p[:, _POS_IDX[:, 1], _POS_IDX[:, 0]] = var[:, :npos]
-    cov_q[:, _QUAT_IDX[:, 0], _QUAT_IDX[:, 1]] = var[:, npos:]
-    cov_q[:, _QUAT_IDX[:, 1], _QUAT_IDX[:, 0]] = var[:, npos:]
+    For windows much narrower than nominal (segment ends, sparse data), where
+    shifting sums from a distant anchor would cancel digits.
+    """
+    y = np.empty(N_CHANNELS)
+    for f in range(N_FEATURES):
+        out[f] = 0.0
+    for j in range(lo, hi):
+        for c in range(N_CHANNELS):
+            y[c] = x[j, c] - x[i, c]
+        add_features((keys[j] - keys[i]) * unit * inv_h, y, 1.0, out)
 
+
+@njit(cache=True)
+def is_narrow(keys, unit, lo, hi, h):
+    """A window spanning less than half the nominal one (h = window / 2)."""
+    return (keys[hi - 1] - keys[lo]) * unit < h
+
+
+@njit(cache=True, error_model="numpy")
+def estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, h, min_samples, out):
+    """Solve every target of every block; out: (n, N_OUT).
+
+    A block's targets share an anchor (its middle sample); its windows are
+    differences of prefix sums over the samples they touch, in that frame.
+    """
+    inv_h = 1.0 / h
+    width = 0
+    for b in range(len(b_start)):
+        width = max(width, hi[b_end[b] - 1] - lo[b_start[b]])
+    pre = np.empty((width + 1, N_FEATURES))
+    per = 0
+    for b in range(len(b_start)):
+        per = max(per, b_end[b] - b_start[b])
+    sums = np.empty((per, N_FEATURES))
+    delta = np.empty(per)
+    for b in range(len(b_start)):
+        i0, i1 = b_start[b], b_end[b]
+        base = lo[i0]
+        anchor = (i0 + i1 - 1) // 2
+        pre[0] = 0.0
+        prefix_sums(keys, unit, x, base, hi[i1 - 1], keys[anchor], x[anchor], inv_h, pre)
+        for i in range(i0, i1):
+            r = i - i0
+            if is_narrow(keys, unit, lo[i], hi[i], h):
+                direct_sums(keys, unit, x, lo[i], hi[i], i, inv_h, sums[r])
+                delta[r] = 0.0
+            else:
+                for f in range(N_FEATURES):
+                    sums[r, f] = pre[hi[i] - base, f] - pre[lo[i] - base, f]
+                delta[r] = (keys[i] - keys[anchor]) * unit * inv_h
+        solve_windows(sums[: i1 - i0], delta[: i1 - i0], x[i0:i1, 3:], h, min_samples, out[i0:i1])
+
+
+@njit(cache=True)
+def _skew(v, s):
+    s[0, 0] = 0.0
+    s[0, 1] = -v[2]
+    s[0, 2] = v[1]
+    s[1, 0] = v[2]
+    s[1, 1] = 0.0
+    s[1, 2] = -v[0]
+    s[2, 0] = -v[1]
+    s[2, 1] = v[0]
+    s[2, 2] = 0.0
+
+
+@njit(cache=True)
+def _mul(a, b, out):
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
+
+
+@njit(cache=True)
+def _diag_asbt(a, s, b, i):
+    """(A S Bᵀ)[i, i]."""
+    acc = 0.0
+    for j in range(a.shape[1]):
+        for k in range(b.shape[1]):
+            acc += a[i, j] * s[j, k] * b[i, k]
+    return acc
+
+
+@njit(cache=True)
+def _diag_as(a, s, i):
+    """(A S)[i, i]."""
+    acc = 0.0
+    for j in range(a.shape[1]):
+        acc += a[i, j] * s[j, i]
+    return acc
+
+
+@njit(cache=True)
+def _sigma(var):
+    if var != var:  # no residual degrees of freedom
+        return np.nan
+    return math.sqrt(var) if var > 0 else 0.0  # rounding can make a zero variance negative
+
+
+@njit(cache=True, error_model="numpy")
+def solve_windows(sums, delta, q_t, h, min_samples, out):
+    """Algorithm 1 on every channel, then Algorithm 2 (body frame, fictitious force), with σ.
+
+    sums: (k, N_FEATURES) window sums in anchor coordinates; delta: (k,)
+    target time in the same units; q_t: (k, 4) unit quaternion at each target
+    (same side of the sphere as its window); h: seconds per unit of u.
+    Writes (k, N_OUT) rows to out.
+
+    σ: the residuals give the per-sample covariance of the position channels
+    (Σp) and of the quaternion channels (Σq); Cov(coefficients) = Σ ⊗ G⁻¹.
+    Quaternion noise enters as a body-frame rotation vector δθ
+    (δq = ½ q ⊙ [0, δθ], Σθ = 4 E Σq Eᵀ), both through the fitted rates and
+    through the measured q_t used to rotate them; first-order propagation.
+    """
+    k_n = sums.shape[0]
+    beta = np.empty((3, N_CHANNELS))
+    b = np.empty((3, N_CHANNELS))
+    cov_p = np.empty((3, 3))
+    cov_q = np.empty((4, 4))
+    R = np.empty((3, 3))
+    E = np.empty((3, 4))
+    tmp34 = np.empty((3, 4))
+    tmp33 = np.empty((3, 3))
+    s_th = np.empty((3, 3))
+    s_pb = np.empty((3, 3))
+    Vx = np.empty((3, 3))
+    Wx = np.empty((3, 3))
+    J_om = np.empty((3, 3))
+    J_al = np.empty((3, 3))
+    K = np.empty((3, 3))
+    v = np.empty(3)
+    om = np.empty(3)
+    al = np.empty(3)
+    a_reg = np.empty(3)
     h2 = h * h
-    return WindowFit(
-        n=n,
-        valid=valid,
-        d1=beta1 / h,
-        d2=2.0 * beta2 / h2,
-        cov_p=cov_p,
-        cov_q=cov_q,
-        c11=a11 * inv / h2,
-        c22=4.0 * a22 * inv / (h2 * h2),
-        c12=2.0 * a12 * inv / (h2 * h),
-        c10=a01 * inv / h,
-        c20=2.0 * a02 * inv / h2,
-    )
+    for r in range(k_n):
+        S = sums[r]
+        d = delta[r]
+        dd = d * d
+        m0, m1, m2, m3, m4 = S[0], S[1], S[2], S[3], S[4]
+        # moments about the target time (binomial shift of Σ u^k)
+        s0 = m0
+        s1 = m1 - d * m0
+        s2 = m2 - 2 * d * m1 + dd * m0
+        s3 = m3 - 3 * d * m2 + 3 * dd * m1 - dd * d * m0
+        s4 = m4 - 4 * d * m3 + 6 * dd * m2 - 4 * dd * d * m1 + dd * dd * m0
+        # adjugate of G = [[s0 s1 s2] [s1 s2 s3] [s2 s3 s4]]
+        a00 = s2 * s4 - s3 * s3
+        a01 = s2 * s3 - s1 * s4
+        a02 = s1 * s3 - s2 * s2
+        a11 = s0 * s4 - s2 * s2
+        a12 = s1 * s2 - s0 * s3
+        a22 = s0 * s2 - s1 * s1
+        det = s0 * a00 + s1 * a01 + s2 * a02
+        n = int(round(s0))
+        scale = s0 * s2 * s4
+        o = out[r]
+        if n < max(min_samples, 3) or not (scale > 0) or not (det > DEGENERATE_DET * scale):
+            for f in range(OUT_VALID):
+                o[f] = np.nan
+            o[OUT_VALID] = 0.0
+            continue
+        inv = 1.0 / det
+        for c in range(N_CHANNELS):
+            y0 = S[_Y0 + 3 * c]
+            y1 = S[_Y0 + 3 * c + 1]
+            y2 = S[_Y0 + 3 * c + 2]
+            b[0, c] = y0
+            b[1, c] = y1 - d * y0
+            b[2, c] = y2 - 2 * d * y1 + dd * y0
+            beta[0, c] = (a00 * b[0, c] + a01 * b[1, c] + a02 * b[2, c]) * inv
+            beta[1, c] = (a01 * b[0, c] + a11 * b[1, c] + a12 * b[2, c]) * inv
+            beta[2, c] = (a02 * b[0, c] + a12 * b[1, c] + a22 * b[2, c]) * inv
+        # residual covariance per sample: (Σ y_i y_j - β_i · b_j) / (n - 3)
+        dof = n - 3
+        for p in range(N_PAIRS):
+            i, j = PAIR_I[p], PAIR_J[p]
+            rss = S[_YY0 + p] - (beta[0, i] * b[0, j] + beta[1, i] * b[1, j] + beta[2, i] * b[2, j])
+            var = rss / dof if dof > 0 else np.nan
+            if i < 3:
+                cov_p[i, j] = var
+                cov_p[j, i] = var
+            else:
+                cov_q[i - 3, j - 3] = var
+                cov_q[j - 3, i - 3] = var
+        c11 = a11 * inv / h2
+        c22 = 4.0 * a22 * inv / (h2 * h2)
+        c12 = 2.0 * a12 * inv / (h2 * h)
+        c10 = a01 * inv / h
+        c20 = 2.0 * a02 * inv / h2
 
+        w, qx, qy, qz = q_t[r, 0], q_t[r, 1], q_t[r, 2], q_t[r, 3]
+        R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
+        R[0, 1] = 2 * (qx * qy - w * qz)
+        R[0, 2] = 2 * (qx * qz + w * qy)
+        R[1, 0] = 2 * (qx * qy + w * qz)
+        R[1, 1] = 1 - 2 * (qx * qx + qz * qz)
+        R[1, 2] = 2 * (qy * qz - w * qx)
+        R[2, 0] = 2 * (qx * qz - w * qy)
+        R[2, 1] = 2 * (qy * qz + w * qx)
+        R[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+        # E(q) p = Im(q̄ ⊙ p) = w p_v - p_0 q_v - q_v × p_v
+        E[0, 0], E[0, 1], E[0, 2], E[0, 3] = -qx, w, qz, -qy
+        E[1, 0], E[1, 1], E[1, 2], E[1, 3] = -qy, -qz, w, qx
+        E[2, 0], E[2, 1], E[2, 2], E[2, 3] = -qz, qy, -qx, w
+        z0 = 0.0
+        z0dd = 0.0
+        for i in range(4):
+            z0 += q_t[r, i] * beta[1, 3 + i]
+            z0dd += q_t[r, i] * beta[2, 3 + i]
+        z0 /= h
+        z0dd *= 2.0 / h2
+        for i in range(3):
+            vi = 0.0
+            ai = 0.0
+            oi = 0.0
+            li = 0.0
+            for j in range(3):
+                vi += R[j, i] * beta[1, j]
+                ai += R[j, i] * beta[2, j]
+            for j in range(4):
+                oi += E[i, j] * beta[1, 3 + j]
+                li += E[i, j] * beta[2, 3 + j]
+            v[i] = vi / h
+            a_reg[i] = 2.0 * ai / h2
+            om[i] = 2.0 * oi / h
+            al[i] = 4.0 * li / h2
+            o[12 + i] = beta[1, i] / h
+            o[15 + i] = 2.0 * beta[2, i] / h2
+        for i in range(3):
+            o[i] = v[i]
+            o[3 + i] = om[i]
+            o[9 + i] = al[i]
+        # a <- a - ω × v
+        o[6] = a_reg[0] - (om[1] * v[2] - om[2] * v[1])
+        o[7] = a_reg[1] - (om[2] * v[0] - om[0] * v[2])
+        o[8] = a_reg[2] - (om[0] * v[1] - om[1] * v[0])
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    s = np.zeros(v.shape[:-1] + (3, 3))
-    s[..., 0, 1], s[..., 0, 2] = -v[..., 2], v[..., 1]
-    s[..., 1, 0], s[..., 1, 2] = v[..., 2], -v[..., 0]
-    s[..., 2, 0], s[..., 2, 1] = -v[..., 1], v[..., 0]
-    return s
-
-
-def _diag_asbt(a: np.ndarray, s: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """diag(A S Bᵀ) for stacks of matrices."""
-    return np.einsum("kij,kij->ki", a @ s, b)
-
-
-def _diag(s: np.ndarray) -> np.ndarray:
-    return np.einsum("kii->ki", s)
-
-
-@dataclass
-class BodyState:
-    v: np.ndarray
-    omega: np.ndarray
-    a: np.ndarray
-    alpha: np.ndarray
-    v_world: np.ndarray
-    a_world: np.ndarray
-    sigma_v: np.ndarray
-    sigma_omega: np.ndarray
-    sigma_a: np.ndarray
-    sigma_alpha: np.ndarray
-
-
-def body_frame(q_t: np.ndarray, fit: WindowFit) -> BodyState:
-    """Algorithm 2, lines 10-16, with first-order propagation of the fit's covariance.
-
-    q_t: (k, 4) unit quaternions at the target times, on the same side of the
-    sphere as the window's samples.
-    """
-    w = q_t[:, 0]
-    qv = q_t[:, 1:]
-    R = to_matrix(q_t)
-    Rt = np.swapaxes(R, 1, 2)
-    v_world = fit.d1[:, :3]
-    a_world = fit.d2[:, :3]
-    qd, qdd = fit.d1[:, 3:], fit.d2[:, 3:]
-
-    # E(q) p = Im(q̄ ⊙ p) = w p_v - p_0 q_v - q_v × p_v
-    def im_conj_prod(p: np.ndarray) -> np.ndarray:
-        return w[:, None] * p[:, 1:] - p[:, :1] * qv - np.cross(qv, p[:, 1:])
-
-    v = np.einsum("kij,kj->ki", Rt, v_world)
-    a_reg = np.einsum("kij,kj->ki", Rt, a_world)
-    omega = 2.0 * im_conj_prod(qd)
-    alpha = 2.0 * im_conj_prod(qdd)
-    a = a_reg - np.cross(omega, v)
-
-    # --- uncertainty -------------------------------------------------------
-    # Position noise in the body frame; quaternion noise as a body-frame
-    # rotation vector δθ (δq = ½ q ⊙ [0, δθ]), Σθ = 4 E Σq Eᵀ.
-    E = np.empty((len(w), 3, 4))
-    E[:, :, 0] = -qv
-    E[:, :, 1:] = w[:, None, None] * np.eye(3) - _skew(qv)
-    s_th = 4.0 * (E @ fit.cov_q @ np.swapaxes(E, 1, 2))
-    s_pb = Rt @ fit.cov_p @ R
-    z0 = np.einsum("ki,ki->k", q_t, qd)
-    z0dd = np.einsum("ki,ki->k", q_t, qdd)
-    eye = np.eye(3)
-    Vx, Wx = _skew(v), _skew(omega)
-    J_om = 0.5 * Wx - z0[:, None, None] * eye  # ∂ω/∂δθ at the target sample
-    J_al = 0.5 * _skew(alpha) - z0dd[:, None, None] * eye
-    K = _skew(a_reg) + Vx @ J_om - Wx @ Vx  # ∂a/∂δθ
-    c11, c22, c12 = fit.c11[:, None], fit.c22[:, None], fit.c12[:, None]
-    c10, c20 = fit.c10[:, None], fit.c20[:, None]
-    d_pb, d_th = _diag(s_pb), _diag(s_th)
-
-    var_v = d_pb * c11 + _diag_asbt(Vx, s_th, Vx)
-    var_om = d_th * c11 + _diag_asbt(J_om, s_th, J_om) + 2 * c10 * _diag(J_om @ s_th)
-    var_al = d_th * c22 + _diag_asbt(J_al, s_th, J_al) + 2 * c20 * _diag(J_al @ s_th)
-    var_a = (
-        d_pb * c22
-        + _diag_asbt(Wx, s_pb, Wx) * c11
-        - 2 * c12 * _diag(Wx @ s_pb)
-        + _diag_asbt(Vx, s_th, Vx) * c11
-        + _diag_asbt(K, s_th, K)
-        + 2 * c10 * _diag_asbt(Vx, s_th, K)
-    )
-
-    def sigma(var: np.ndarray) -> np.ndarray:
-        # rounding can make a zero variance slightly negative
-        return np.sqrt(np.maximum(var, 0.0))
-
-    bad = ~fit.valid
-    out = BodyState(
-        v=v,
-        omega=omega,
-        a=a,
-        alpha=alpha,
-        v_world=v_world,
-        a_world=a_world,
-        sigma_v=sigma(var_v),
-        sigma_omega=sigma(var_om),
-        sigma_a=sigma(var_a),
-        sigma_alpha=sigma(var_al),
-    )
-    if bad.any():
-        for arr in vars(out).values():
-            arr[bad] = np.nan
-    return out
+        # --- uncertainty ---------------------------------------------------
+        _mul(E, cov_q, tmp34)
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for m in range(4):
+                    acc += tmp34[i, m] * E[j, m]
+                s_th[i, j] = 4.0 * acc
+        for i in range(3):  # s_pb = Rᵀ Σp R
+            for j in range(3):
+                acc = 0.0
+                for m in range(3):
+                    for l in range(3):
+                        acc += R[m, i] * cov_p[m, l] * R[l, j]
+                s_pb[i, j] = acc
+        _skew(v, Vx)
+        _skew(om, Wx)
+        _skew(al, J_al)
+        for i in range(3):
+            for j in range(3):
+                J_om[i, j] = 0.5 * Wx[i, j]
+                J_al[i, j] *= 0.5
+            J_om[i, i] -= z0
+            J_al[i, i] -= z0dd
+        _skew(a_reg, K)  # K = ∂a/∂δθ = [a_reg]× + Vx J_om - Wx Vx
+        _mul(Vx, J_om, tmp33)
+        for i in range(3):
+            for j in range(3):
+                K[i, j] += tmp33[i, j]
+        _mul(Wx, Vx, tmp33)
+        for i in range(3):
+            for j in range(3):
+                K[i, j] -= tmp33[i, j]
+        for i in range(3):
+            vx_th_vx = _diag_asbt(Vx, s_th, Vx, i)
+            var_v = s_pb[i, i] * c11 + vx_th_vx
+            var_om = s_th[i, i] * c11 + _diag_asbt(J_om, s_th, J_om, i) + 2 * c10 * _diag_as(J_om, s_th, i)
+            var_al = s_th[i, i] * c22 + _diag_asbt(J_al, s_th, J_al, i) + 2 * c20 * _diag_as(J_al, s_th, i)
+            var_a = (
+                s_pb[i, i] * c22
+                + _diag_asbt(Wx, s_pb, Wx, i) * c11
+                - 2 * c12 * _diag_as(Wx, s_pb, i)
+                + vx_th_vx * c11
+                + _diag_asbt(K, s_th, K, i)
+                + 2 * c10 * _diag_asbt(Vx, s_th, K, i)
+            )
+            o[18 + i] = _sigma(var_v)
+            o[21 + i] = _sigma(var_om)
+            o[24 + i] = _sigma(var_a)
+            o[27 + i] = _sigma(var_al)
+        o[OUT_VALID] = 1.0

@@ -7,13 +7,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .batch import Estimates, check_settings, direct_sums, window_reach
+from .batch import Estimates, check_settings, window_reach
 from .errors import InvalidPose
-from .regression import N_FEATURES, body_frame, features, fit_windows
-from .timebase import elapsed, span
+from .regression import N_FEATURES, N_OUT, OUT_VALID, OUTPUTS, direct_sums, is_narrow, prefix_sums, solve_windows
+from .timebase import span
 from .validation import QUAT_NORM_TOLERANCE, check_quat_order
-
-_STATE_FIELDS = ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha")
 
 
 @dataclass(frozen=True)
@@ -106,10 +104,8 @@ class StreamingEstimator:
         s, e = self._start, self._end
         self._anchor_key = self._keys[e - 1]
         self._anchor_x = self._x[e - 1].copy()
-        u = elapsed(self._keys[s:e], self._anchor_key) / self._h
-        f = features(u, self._x[s:e] - self._anchor_x)
         self._pre[s] = 0.0
-        np.cumsum(f, axis=0, out=self._pre[s + 1 : e + 1])
+        prefix_sums(self._keys, self._unit, self._x, s, e, self._anchor_key, self._anchor_x, 1 / self._h, self._pre[s:])
 
     # -- public API -------------------------------------------------------------
     def push(self, t, p, q) -> StreamUpdate:
@@ -194,6 +190,7 @@ class StreamingEstimator:
             raise InvalidPose("non_unit_quaternion", f"quaternion norm {norm:.6g} is not within {QUAT_NORM_TOLERANCE} of 1")
         if self._ns is None:
             self._ns = ns
+            self._unit = 1e-9 if ns else 1.0
             self._back, self._fwd = window_reach(self.window, self.mode, ns)
             self._gap = span(self.max_gap, ns)
             self._reanchor_after = span(2 * self.window, ns)
@@ -218,8 +215,7 @@ class StreamingEstimator:
         if self._anchor_key is None or key - self._anchor_key > self._reanchor_after:
             self._reanchor()
         else:
-            u = elapsed(np.asarray([key]), self._anchor_key) / self._h
-            self._pre[j + 1] = self._pre[j] + features(u, self._x[j : j + 1] - self._anchor_x)[0]
+            prefix_sums(self._keys, self._unit, self._x, j, j + 1, self._anchor_key, self._anchor_x, 1 / self._h, self._pre[j:])
         if self.mode == "causal":
             self._emit(j, j + 1, emitted)
             self._next = j + 1
@@ -230,11 +226,12 @@ class StreamingEstimator:
         while keys[i] - keys[self._lo] > self._back:
             self._lo += 1
         lo = self._lo
-        if float(elapsed(keys[hi - 1], keys[lo])) < self._h:  # narrow: sum about the target itself
-            sums = direct_sums(keys, self._x, np.array([lo]), np.array([hi]), np.array([i]), self._h)[0]
+        if is_narrow(keys, self._unit, lo, hi, self._h):  # sum about the target itself
+            sums = np.empty(N_FEATURES)
+            direct_sums(keys, self._unit, self._x, lo, hi, i, 1 / self._h, sums)
             emitted.append((keys[i], self._x[i].copy(), sums, 0.0, hi - lo))
             return
-        delta = float(elapsed(keys[i], self._anchor_key)) / self._h
+        delta = float(keys[i] - self._anchor_key) * self._unit / self._h
         emitted.append((keys[i], self._x[i].copy(), self._pre[hi] - self._pre[lo], delta, hi - lo))
 
     def _close_segment(self, emitted: list) -> None:
@@ -251,15 +248,15 @@ class StreamingEstimator:
         x = np.array([e[1] for e in emitted])
         sums = np.array([e[2] for e in emitted])
         delta = np.array([e[3] for e in emitted])
-        fit = fit_windows(sums, delta, self._h, self.min_samples)
-        state = body_frame(x[:, 3:], fit)
+        rows = np.empty((m, N_OUT))
+        solve_windows(sums, delta, np.ascontiguousarray(x[:, 3:]), self._h, self.min_samples, rows)
         out = Estimates.empty(m, self.window, self.mode, t=keys)
         out.p[:] = x[:, :3]
         out.q[:] = x[:, 3:]
-        for name in _STATE_FIELDS:
-            getattr(out, name)[:] = getattr(state, name)
+        for k, name in enumerate(OUTPUTS):
+            getattr(out, name)[:] = rows[:, 3 * k : 3 * k + 3]
         out.n[:] = [e[4] for e in emitted]
-        out.valid[:] = fit.valid
+        out.valid[:] = rows[:, OUT_VALID] > 0
         return out
 
 

@@ -10,6 +10,7 @@ Local times are always differences from a nearby sample, never absolute times.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 def is_ns(t: np.ndarray) -> bool:
@@ -37,37 +38,27 @@ def elapsed(keys: np.ndarray, origin) -> np.ndarray:
     return d.astype(np.float64, copy=False)
 
 
-def _lower_bound(keys: np.ndarray, back) -> np.ndarray:
-    """First j with keys[i] - keys[j] <= back, for every i (keys increasing)."""
-    lo = np.searchsorted(keys, keys - back, side="left")
-    if np.issubdtype(keys.dtype, np.integer):
-        return lo
-    idx = np.arange(len(keys))
-    while True:  # fix the rounding of keys - back; converges in a step or two
-        down = (lo > 0) & (keys - keys[np.maximum(lo - 1, 0)] <= back)
-        up = (lo < idx) & (keys - keys[np.minimum(lo, idx)] > back)
-        if not (down.any() or up.any()):
-            return lo
-        lo = lo - down + up
+@njit(cache=True)
+def window_bounds(keys, seg_start, seg_end, back, fwd):
+    """[lo, hi) of the samples j of i's segment with t_i - t_j <= back and t_j - t_i <= fwd.
 
-
-def _upper_bound(keys: np.ndarray, fwd) -> np.ndarray:
-    """One past the last j with keys[j] - keys[i] <= fwd."""
-    hi = np.searchsorted(keys, keys + fwd, side="right")
-    if np.issubdtype(keys.dtype, np.integer):
-        return hi
+    Differences are taken in the keys' own type, as everywhere in posedot.
+    Two pointers sweep forward: O(n).
+    """
     n = len(keys)
-    idx = np.arange(n)
-    while True:
-        up = (hi < n) & (keys[np.minimum(hi, n - 1)] - keys <= fwd)
-        down = (hi > idx + 1) & (keys[np.maximum(hi - 1, 0)] - keys > fwd)
-        if not (down.any() or up.any()):
-            return hi
-        hi = hi + up - down
-
-
-def window_bounds(keys: np.ndarray, seg_start: np.ndarray, seg_end: np.ndarray, back, fwd):
-    """[lo, hi) of the samples j of i's segment with -back <= t_j - t_i <= fwd."""
-    lo = np.maximum(_lower_bound(keys, back), seg_start)
-    hi = np.minimum(_upper_bound(keys, fwd), seg_end)
+    lo = np.empty(n, dtype=np.int64)
+    hi = np.empty(n, dtype=np.int64)
+    a = 0
+    b = 0
+    for i in range(n):
+        if a < seg_start[i]:
+            a = seg_start[i]
+        while keys[i] - keys[a] > back:
+            a += 1
+        if b < i + 1:
+            b = i + 1
+        while b < seg_end[i] and keys[b] - keys[i] <= fwd:
+            b += 1
+        lo[i] = a
+        hi[i] = b
     return lo, hi

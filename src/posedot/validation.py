@@ -77,7 +77,9 @@ def check_arrays(t, p, q, quat_order: str = "wxyz", present=None):
     if bad.any():
         fail("nonfinite_quaternion", bad, lambda i: f"quaternion {q[i].tolist()} is not finite")
     q = to_wxyz(q, quat_order)
-    norm = np.linalg.norm(np.where(present[:, None], q, 1.0), axis=1)
+    norm = np.sqrt(np.einsum("ij,ij->i", q, q))
+    if not present.all():
+        norm[~present] = 1.0
     bad = present & (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])

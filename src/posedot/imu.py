@@ -1,0 +1,49 @@
+"""Virtual IMU: what an accelerometer and gyroscope on the body would read (paper eq. 47-48)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import quaternion as quat
+
+STANDARD_GRAVITY = 9.80665
+
+
+@dataclass
+class ImuReading:
+    accel: np.ndarray  # (n, 3) specific force in the IMU frame, m/s^2 (+g on the up axis at rest)
+    gyro: np.ndarray  # (n, 3) angular rate in the IMU frame, rad/s
+
+
+class VirtualImu:
+    """An IMU rigidly mounted on the body.
+
+    lever_arm: the IMU's position in the body frame, metres.
+    orientation: unit quaternion [w, x, y, z] rotating IMU-frame vectors into
+        the body frame (identity: IMU axes are the body axes).
+    gravity: magnitude of g, m/s^2; world z is up.
+    """
+
+    def __init__(self, lever_arm=(0.0, 0.0, 0.0), orientation=(1.0, 0.0, 0.0, 0.0), gravity: float = STANDARD_GRAVITY):
+        lever = np.asarray(lever_arm, dtype=float)
+        q = np.asarray(orientation, dtype=float)
+        if lever.shape != (3,) or not np.isfinite(lever).all():
+            raise ValueError(f"lever_arm must be 3 finite numbers (x, y, z), got {lever_arm!r}")
+        if q.shape != (4,) or not np.isfinite(q).all() or abs(np.linalg.norm(q) - 1) > 1e-3:
+            raise ValueError(f"orientation must be a unit quaternion (w, x, y, z), got {orientation!r}")
+        if not (np.isfinite(gravity) and gravity >= 0):
+            raise ValueError(f"gravity must be a non-negative number, got {gravity!r}")
+        self.lever_arm = lever
+        self.orientation = q / np.linalg.norm(q)
+        self.gravity = float(gravity)
+
+    def measure(self, est) -> ImuReading:
+        """Specific force (eq. 47) and angular rate from posedot Estimates, in the IMU frame."""
+        v, omega, a, alpha = est.v, est.omega, est.a, est.alpha
+        g_body = quat.rotate_inverse(est.q, np.broadcast_to([0.0, 0.0, self.gravity], v.shape))
+        r = self.lever_arm
+        f = a + np.cross(omega, v) + np.cross(alpha, r) + np.cross(omega, np.cross(omega, r)) + g_body
+        qi = np.broadcast_to(self.orientation, est.q.shape)
+        return ImuReading(accel=quat.rotate_inverse(qi, f), gyro=quat.rotate_inverse(qi, omega))
