@@ -5,7 +5,7 @@ import pytest
 
 import posedot
 from posedot import quaternion as quat
-from trajectories import jittered_times, truth
+from posedot.synthetic import jittered_times, truth
 
 
 def _truth_estimates(t):

@@ -1,13 +1,13 @@
-"""posedot against a literal transcription of the paper's Algorithms 1-3 (tests/paper_oracle.py)."""
+"""posedot against a literal transcription of the paper's Algorithms 1-3 (posedot.paper)."""
 
 import numpy as np
 import pytest
 
-import paper_oracle as oracle
+from posedot import paper as oracle
 import posedot
 from helpers import rel_err
 from posedot import quaternion as quat
-from trajectories import jittered_times, truth
+from posedot.synthetic import jittered_times, truth
 
 # Paper-exact means: max |difference| <= 1e-9 * max |value| over the sequence.
 TOL = 1e-9

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 import posedot
 from helpers import noisy
 from posedot import quaternion as quat
-from trajectories import jittered_times, truth
+from posedot.synthetic import jittered_times, truth
 
 BODY = ("v", "omega", "a", "alpha")
 # Invariance holds to rounding: compare at 1e-9 of each quantity's scale.

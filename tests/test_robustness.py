@@ -5,7 +5,7 @@ import pytest
 
 import posedot
 from posedot import InvalidPose
-from trajectories import jittered_times, truth
+from posedot.synthetic import jittered_times, truth
 
 
 def _poses(n=200, rate=100.0, seed=0):

@@ -5,7 +5,7 @@ import pytest
 
 import posedot
 from helpers import FIELDS, noisy, rel_err, stream
-from trajectories import jittered_times, truth
+from posedot.synthetic import jittered_times, truth
 
 TOL = 1e-9  # of each quantity's scale, as for paper-exactness
 

@@ -5,7 +5,7 @@ import pytest
 
 import posedot
 from helpers import noisy
-from trajectories import jittered_times, truth
+from posedot.synthetic import jittered_times, truth
 
 
 @pytest.mark.parametrize("mode", ["centered", "causal"])

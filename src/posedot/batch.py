@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import numba
 import numpy as np
 
 from .quaternion import make_continuous
@@ -190,5 +191,5 @@ def _estimate_segments(keys, x, brk, window, mode, min_samples):
     b_end = np.r_[b_start[1:], n]
     rows = np.empty((n, N_OUT))
     unit = 1e-9 if ns else 1.0
-    estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, window / 2, min_samples, rows)
+    estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, window / 2, min_samples, rows, 4 * numba.get_num_threads())
     return rows, hi - lo

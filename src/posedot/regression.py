@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 N_CHANNELS = 7
 _PAIRS = [(i, j) for i in range(3) for j in range(i, 3)] + [(i, j) for i in range(3, 7) for j in range(i, 7)]
@@ -104,23 +104,17 @@ def is_narrow(keys, unit, lo, hi, h):
 
 
 @njit(cache=True, error_model="numpy")
-def estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, h, min_samples, out):
-    """Solve every target of every block; out: (n, N_OUT).
-
-    A block's targets share an anchor (its middle sample); its windows are
-    differences of prefix sums over the samples they touch, in that frame.
-    """
+def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, min_samples, out):
     inv_h = 1.0 / h
     width = 0
-    for b in range(len(b_start)):
-        width = max(width, hi[b_end[b] - 1] - lo[b_start[b]])
-    pre = np.empty((width + 1, N_FEATURES))
     per = 0
-    for b in range(len(b_start)):
+    for b in range(b0, b1):
+        width = max(width, hi[b_end[b] - 1] - lo[b_start[b]])
         per = max(per, b_end[b] - b_start[b])
+    pre = np.empty((width + 1, N_FEATURES))
     sums = np.empty((per, N_FEATURES))
     delta = np.empty(per)
-    for b in range(len(b_start)):
+    for b in range(b0, b1):
         i0, i1 = b_start[b], b_end[b]
         base = lo[i0]
         anchor = (i0 + i1 - 1) // 2
@@ -136,6 +130,19 @@ def estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, h, min_samples, out):
                     sums[r, f] = pre[hi[i] - base, f] - pre[lo[i] - base, f]
                 delta[r] = (keys[i] - keys[anchor]) * unit * inv_h
         solve_windows(sums[: i1 - i0], delta[: i1 - i0], x[i0:i1, 3:], h, min_samples, out[i0:i1])
+
+
+@njit(cache=True, parallel=True)
+def estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, h, min_samples, out, chunks):
+    """Solve every target of every block; out: (n, N_OUT). Chunks of blocks run in parallel.
+
+    A block's targets share an anchor (its middle sample); its windows are
+    differences of prefix sums over the samples they touch, in that frame.
+    """
+    nb = len(b_start)
+    chunks = max(1, min(nb, chunks))
+    for c in prange(chunks):
+        _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, c * nb // chunks, (c + 1) * nb // chunks, h, min_samples, out)
 
 
 @njit(cache=True)
@@ -222,7 +229,9 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
     om = np.empty(3)
     al = np.empty(3)
     a_reg = np.empty(3)
-    h2 = h * h
+    # reciprocals once: divisions would dominate the per-window cost
+    ih = 1.0 / h
+    ih2 = ih * ih
     for r in range(k_n):
         S = sums[r]
         d = delta[r]
@@ -262,22 +271,22 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
             beta[1, c] = (a01 * b[0, c] + a11 * b[1, c] + a12 * b[2, c]) * inv
             beta[2, c] = (a02 * b[0, c] + a12 * b[1, c] + a22 * b[2, c]) * inv
         # residual covariance per sample: (Σ y_i y_j - β_i · b_j) / (n - 3)
-        dof = n - 3
+        inv_dof = 1.0 / (n - 3) if n > 3 else np.nan
         for p in range(N_PAIRS):
             i, j = PAIR_I[p], PAIR_J[p]
             rss = S[_YY0 + p] - (beta[0, i] * b[0, j] + beta[1, i] * b[1, j] + beta[2, i] * b[2, j])
-            var = rss / dof if dof > 0 else np.nan
+            var = rss * inv_dof
             if i < 3:
                 cov_p[i, j] = var
                 cov_p[j, i] = var
             else:
                 cov_q[i - 3, j - 3] = var
                 cov_q[j - 3, i - 3] = var
-        c11 = a11 * inv / h2
-        c22 = 4.0 * a22 * inv / (h2 * h2)
-        c12 = 2.0 * a12 * inv / (h2 * h)
-        c10 = a01 * inv / h
-        c20 = 2.0 * a02 * inv / h2
+        c11 = a11 * inv * ih2
+        c22 = 4.0 * a22 * inv * ih2 * ih2
+        c12 = 2.0 * a12 * inv * ih2 * ih
+        c10 = a01 * inv * ih
+        c20 = 2.0 * a02 * inv * ih2
 
         w, qx, qy, qz = q_t[r, 0], q_t[r, 1], q_t[r, 2], q_t[r, 3]
         R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
@@ -298,8 +307,8 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
         for i in range(4):
             z0 += q_t[r, i] * beta[1, 3 + i]
             z0dd += q_t[r, i] * beta[2, 3 + i]
-        z0 /= h
-        z0dd *= 2.0 / h2
+        z0 *= ih
+        z0dd *= 2.0 * ih2
         for i in range(3):
             vi = 0.0
             ai = 0.0
@@ -311,12 +320,12 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
             for j in range(4):
                 oi += E[i, j] * beta[1, 3 + j]
                 li += E[i, j] * beta[2, 3 + j]
-            v[i] = vi / h
-            a_reg[i] = 2.0 * ai / h2
-            om[i] = 2.0 * oi / h
-            al[i] = 4.0 * li / h2
-            o[12 + i] = beta[1, i] / h
-            o[15 + i] = 2.0 * beta[2, i] / h2
+            v[i] = vi * ih
+            a_reg[i] = 2.0 * ai * ih2
+            om[i] = 2.0 * oi * ih
+            al[i] = 4.0 * li * ih2
+            o[12 + i] = beta[1, i] * ih
+            o[15 + i] = 2.0 * beta[2, i] * ih2
         for i in range(3):
             o[i] = v[i]
             o[3 + i] = om[i]
@@ -334,12 +343,12 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
                 for m in range(4):
                     acc += tmp34[i, m] * E[j, m]
                 s_th[i, j] = 4.0 * acc
-        for i in range(3):  # s_pb = Rᵀ Σp R
+        _mul(cov_p, R, tmp33)  # s_pb = Rᵀ Σp R
+        for i in range(3):
             for j in range(3):
                 acc = 0.0
                 for m in range(3):
-                    for l in range(3):
-                        acc += R[m, i] * cov_p[m, l] * R[l, j]
+                    acc += R[m, i] * tmp33[m, j]
                 s_pb[i, j] = acc
         _skew(v, Vx)
         _skew(om, Wx)

@@ -53,45 +53,55 @@ def check_arrays(t, p, q, quat_order: str = "wxyz", present=None):
             raise InvalidPose("shape", f"valid must have shape ({n},), got {present.shape}")
     keys = as_keys(t)
 
-    def fail(reason: str, mask: np.ndarray, what: str):
-        i = int(np.flatnonzero(mask)[0])
-        raise InvalidPose(reason, what(i), index=i, t=t[i].item())
-
     if not np.issubdtype(keys.dtype, np.integer):
         bad = ~np.isfinite(keys)
         if bad.any():
-            fail("nonfinite_time", bad, lambda i: f"timestamp {keys[i]} is not finite")
+            i = int(np.flatnonzero(bad)[0])
+            raise InvalidPose("nonfinite_time", f"timestamp {keys[i]} is not finite", index=i, t=t[i].item())
     if n > 1:
-        step = np.diff(keys)
-        bad = step <= 0
-        if bad.any():
-            fail(
+        bad = np.flatnonzero(np.diff(keys) <= 0)
+        if len(bad):
+            i = int(bad[0]) + 1
+            raise InvalidPose(
                 "non_increasing_time",
-                np.r_[False, bad],
-                lambda i: f"timestamp {t[i]} does not increase on the previous one ({t[i - 1]})",
+                f"timestamp {t[i]} does not increase on the previous one ({t[i - 1]})",
+                index=i,
+                t=t[i].item(),
             )
-    bad = present & ~np.isfinite(p).all(axis=1)
-    if bad.any():
-        fail("nonfinite_position", bad, lambda i: f"position {p[i].tolist()} is not finite")
-    bad = present & ~np.isfinite(q).all(axis=1)
-    if bad.any():
-        fail("nonfinite_quaternion", bad, lambda i: f"quaternion {q[i].tolist()} is not finite")
     q = to_wxyz(q, quat_order)
-    norm = np.sqrt(np.einsum("ij,ij->i", q, q))
-    if not present.all():
-        norm[~present] = 1.0
-    bad = present & (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        if norm[i] == 0:
-            raise InvalidPose("zero_quaternion", "quaternion is zero", index=i, t=t[i].item())
-        raise InvalidPose(
-            "non_unit_quaternion",
-            f"quaternion norm {norm[i]:.6g} is not within {QUAT_NORM_TOLERANCE} of 1",
-            index=i,
-            t=t[i].item(),
-        )
+    reason, norm = pose_problems(p, q, present)
+    bad = np.flatnonzero(reason != "")
+    if len(bad):
+        i = int(bad[0])
+        raise InvalidPose(str(reason[i]), problem_message(str(reason[i]), p[i], q[i], norm[i]), index=i, t=t[i].item())
     return keys, p, q / norm[:, None], present
+
+
+def pose_problems(p: np.ndarray, q: np.ndarray, present: np.ndarray):
+    """Per-sample problem codes ('' for none) of poses marked present, and the quaternion norms."""
+    norm = np.sqrt(np.einsum("ij,ij->i", q, q))
+    reason = np.full(len(p), "", dtype=object)
+    far = ~(np.abs(norm - 1.0) <= QUAT_NORM_TOLERANCE)  # NaN counts as far
+    if (far & present).any() or not np.isfinite(p[present]).all():
+        checks = [
+            ("non_unit_quaternion", far),
+            ("zero_quaternion", norm == 0),
+            ("nonfinite_quaternion", ~np.isfinite(q).all(axis=1)),
+            ("nonfinite_position", ~np.isfinite(p).all(axis=1)),
+        ]
+        for code, bad in checks:  # later checks take precedence
+            reason[bad & present] = code
+    norm[~present] = 1.0
+    return reason, norm
+
+
+def problem_message(reason: str, p, q, norm) -> str:
+    return {
+        "nonfinite_position": lambda: f"position {np.asarray(p).tolist()} is not finite",
+        "nonfinite_quaternion": lambda: f"quaternion {np.asarray(q).tolist()} is not finite",
+        "zero_quaternion": lambda: "quaternion is zero",
+        "non_unit_quaternion": lambda: f"quaternion norm {norm:.6g} is not within {QUAT_NORM_TOLERANCE} of 1",
+    }[reason]()
 
 
 def check_sample(t, p, q, quat_order: str = "wxyz"):

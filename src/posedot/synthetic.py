@@ -1,4 +1,4 @@
-"""Analytic rigid-body trajectories with exact derivatives, for tests and benchmarks."""
+"""Analytic rigid-body trajectories with exact derivatives, for tests, benchmarks and demos."""
 
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
 """A literal, slow transcription of Sittel, Müller & Burgard (2013), Algorithms 1-3.
 
-The tests' oracle: written line by line from the paper, sharing no code with
+The tests' oracle and the benchmarks' baseline: written line by line from the
+paper, in plain Python, sharing no code with the rest of
 posedot. Quaternions [q0, q1, q2, q3] = [w, x, y, z], Hamilton product.
 """
 

@@ -1,0 +1,156 @@
+"""`posedot bench core`: the figures quoted in the README.
+
+Every figure is a median over --repeat runs; competing variants run
+interleaved in the same process, so their ratio is measured side by side.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import time
+
+import numba
+import numpy as np
+
+from . import StreamingEstimator, estimate, paper
+from .synthetic import jittered_times, truth
+
+
+def _median_times(funcs: dict, repeat: int) -> dict:
+    times = {k: [] for k in funcs}
+    for f in funcs.values():  # warm-up: compilation, page faults
+        f()
+    for _ in range(repeat):
+        for k, f in funcs.items():
+            t0 = time.perf_counter()
+            f()
+            times[k].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def bench_streaming(repeat: int, quick: bool) -> dict:
+    rate = 1000.0
+    n = 5000 if quick else 20000
+    t = jittered_times(n + 3000, rate, seed=1)
+    tr = truth(t)
+    rows = [(float(t[i]), tr["p"][i], tr["q"][i]) for i in range(len(t))]
+
+    def run(window):
+        s = StreamingEstimator(window=window)
+        for r in rows[:3000]:  # fill the window first: steady state only
+            s.push(*r)
+
+        def timed():
+            for r in rows[3000:]:
+                s.push(*r)
+
+        return timed
+
+    windows = {10: 0.01, 100: 0.1, 1000: 1.0}
+    # each run pushes the same poses into a fresh, pre-filled estimator
+    times = {k: [] for k in windows}
+    for _ in range(repeat + 1):
+        for k, w in windows.items():
+            f = run(w)
+            t0 = time.perf_counter()
+            f()
+            times[k].append(time.perf_counter() - t0)
+    per_pose = {k: statistics.median(v[1:]) / n * 1e6 for k, v in times.items()}
+    return {
+        "poses": n,
+        "rate_hz": rate,
+        "us_per_pose": per_pose,
+        "max_over_min": max(per_pose.values()) / min(per_pose.values()),
+    }
+
+
+def bench_batch(repeat: int, quick: bool) -> dict:
+    from scipy.signal import savgol_filter
+
+    n = 100_000 if quick else 1_000_000
+    rate = 1000.0
+    t = jittered_times(n, rate, seed=2)  # non-uniform timestamps for posedot
+    tr = truth(t)
+    p, q = tr["p"], tr["q"]
+    x = np.concatenate([p, q], axis=1)
+    out = {"poses": n, "rate_hz": rate, "windows": {}}
+    for window in (0.1, 0.02):
+        length = int(round(window * rate)) | 1  # savgol: odd window of the same span
+
+        def ours():
+            estimate(t, p, q, window=window)
+
+        def ours_one_thread():
+            threads = numba.get_num_threads()
+            numba.set_num_threads(1)
+            try:
+                estimate(t, p, q, window=window)
+            finally:
+                numba.set_num_threads(threads)
+
+        def savgol():
+            savgol_filter(x, length, 2, deriv=1, delta=1 / rate, axis=0)
+            savgol_filter(x, length, 2, deriv=2, delta=1 / rate, axis=0)
+
+        m = _median_times({"posedot": ours, "posedot_1": ours_one_thread, "savgol": savgol}, repeat)
+        out["windows"][f"{window:g}"] = {
+            "samples": length,
+            "threads": numba.get_num_threads(),
+            "posedot_s": m["posedot"],
+            "posedot_1thread_s": m["posedot_1"],
+            "savgol_s": m["savgol"],
+            "ratio_savgol_over_posedot": m["savgol"] / m["posedot"],
+            "ratio_savgol_over_posedot_1thread": m["savgol"] / m["posedot_1"],
+        }
+    return out
+
+
+def bench_literal(repeat: int, quick: bool) -> dict:
+    n = 500 if quick else 2000
+    t = jittered_times(n, 1000.0, seed=3)
+    tr = truth(t)
+    T = [(tuple(tr["p"][i]), tuple(tr["q"][i]), float(t[i])) for i in range(n)]
+    m = _median_times(
+        {
+            "posedot": lambda: estimate(t, tr["p"], tr["q"], window=0.1),
+            "literal": lambda: paper.pose_time_sequence_regression(T, 0.1),
+        },
+        max(1, repeat // 2),
+    )
+    return {"poses": n, "window_samples": 101, "posedot_s": m["posedot"], "literal_s": m["literal"], "speedup": m["literal"] / m["posedot"]}
+
+
+def main(args) -> int:
+    repeat = max(1, args.repeat)
+    result = {
+        "machine": {"python": platform.python_version(), "numpy": np.__version__, "cpu": platform.processor() or platform.machine()},
+        "repeat": repeat,
+        "streaming": bench_streaming(repeat, args.quick),
+        "batch": bench_batch(repeat, args.quick),
+        "literal": bench_literal(repeat, args.quick),
+    }
+    s = result["streaming"]
+    print(f"streaming, per pose (median of {repeat}, {s['poses']} poses at {s['rate_hz']:g} Hz):")
+    for k, v in s["us_per_pose"].items():
+        print(f"  window {k:>5} samples: {v:7.2f} us")
+    print(f"  max/min: {s['max_over_min']:.3f}")
+    b = result["batch"]
+    print(f"batch, {b['poses']} poses (median of {repeat}):")
+    for w, r in b["windows"].items():
+        print(
+            f"  window {w} s ({r['samples']} samples): posedot {r['posedot_s']:.3f} s on {r['threads']} threads, "
+            f"{r['posedot_1thread_s']:.3f} s on 1 (non-uniform t, full estimate with sigma); "
+            f"savgol_filter {r['savgol_s']:.3f} s (uniform grid, d1+d2 of 7 channels); "
+            f"ratio savgol/posedot {r['ratio_savgol_over_posedot']:.2f} ({r['ratio_savgol_over_posedot_1thread']:.2f} on 1 thread)"
+        )
+    lit = result["literal"]
+    print(
+        f"literal transcription, {lit['poses']} poses, window 0.1 s: {lit['literal_s']:.2f} s vs posedot {lit['posedot_s'] * 1e3:.2f} ms: "
+        f"speed-up {lit['speedup']:.0f}x"
+    )
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(result, fh, indent=2)
+    return 0
