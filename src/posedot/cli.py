@@ -31,28 +31,25 @@ def _positive(text: str) -> float:
     return v
 
 
+def _float_list(text: str) -> list[float]:
+    vals = [_positive(v) for v in text.split(",")]
+    return vals
+
+
 def cmd_estimate(args) -> int:
     from . import VirtualImu, estimate
     from .batch import Estimates
-    from .csvio import CsvError, read_pose_csv, write_estimates_csv
+    from .csvio import CsvError, write_estimates_csv
 
     try:
         imu = None
         if args.imu_lever_arm is not None or args.imu_orientation is not None:
             imu = VirtualImu(lever_arm=args.imu_lever_arm or (0, 0, 0), orientation=args.imu_orientation or (1, 0, 0, 0))
-        table = read_pose_csv(args.input, quat_order=args.quat_order, on_error=args.on_error)
+        table, kept, t, p, q, present = _read_for_estimate(args.input, args.quat_order, args.on_error)
     except (CsvError, ValueError) as exc:
         print(f"posedot estimate: {exc}", file=sys.stderr)
         return 2
-    kept = np.flatnonzero(~table.skipped)
-    est = estimate(
-        table.t[kept],
-        np.nan_to_num(table.p[kept]),
-        np.where(table.present[kept, None], table.q[kept], [1.0, 0, 0, 0]),
-        window=args.window,
-        mode=args.mode,
-        valid=table.present[kept],
-    )
+    est = estimate(t, p, q, window=args.window, mode=args.mode, valid=present)
     full = Estimates.empty(len(table.t_text), est.window, est.mode)
     for name in ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha", "n", "valid"):
         getattr(full, name)[kept] = getattr(est, name)
@@ -68,6 +65,40 @@ def cmd_estimate(args) -> int:
         print(f"  skipped {msg}", file=sys.stderr)
     if len(table.problems) > 5:
         print(f"  ... and {len(table.problems) - 5} more", file=sys.stderr)
+    return 0
+
+
+def _read_for_estimate(path, quat_order="wxyz", on_error="raise", extra_columns=()):
+    """A pose CSV as arrays estimate() takes: (table, kept rows, t, p, q, present)."""
+    from .csvio import read_pose_csv
+
+    table = read_pose_csv(path, quat_order=quat_order, on_error=on_error, extra_columns=extra_columns)
+    kept = np.flatnonzero(~table.skipped)
+    present = table.present[kept]
+    p = np.where(present[:, None], table.p[kept], 0.0)
+    q = np.where(present[:, None], table.q[kept], [1.0, 0.0, 0.0, 0.0])
+    return table, kept, table.t[kept], p, q, present
+
+
+def cmd_compare(args) -> int:
+    from . import estimate
+    from .compare import compare_gyro
+    from .csvio import CsvError
+
+    try:
+        table, kept, t, p, q, present = _read_for_estimate(args.input, args.quat_order, extra_columns=args.gyro_columns)
+    except (CsvError, ValueError) as exc:
+        print(f"posedot compare: {exc}", file=sys.stderr)
+        return 2
+    gyro = np.stack([table.extra[c][kept] for c in args.gyro_columns], axis=1)
+    print(f"{args.input}: omega vs gyroscope ({','.join(args.gyro_columns)}), bias removed as the median difference, segment ends excluded")
+    print(f"  {'window s':>9} {'samples':>8} {'RMS rad/s':>10}   per axis x, y, z          bias x, y, z")
+    for w in args.window:
+        est = estimate(t, p, q, window=w, mode=args.mode, valid=present)
+        c = compare_gyro(est, gyro)
+        axes = ", ".join(f"{v:.3f}" for v in c.rms_axis)
+        bias = ", ".join(f"{v:+.4f}" for v in c.bias)
+        print(f"  {w:>9g} {c.samples:>8d} {c.rms:>10.3f}   {axes:<24}  {bias}")
     return 0
 
 
@@ -93,6 +124,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--imu-orientation", type=_floats(4, "--imu-orientation"), metavar="W,X,Y,Z", help="the virtual IMU's orientation relative to the body")
     p.add_argument("--on-error", choices=("raise", "skip"), default="raise", help="a malformed row stops the run (raise) or is skipped (skip)")
     p.set_defaults(func=cmd_estimate)
+
+    c = sub.add_parser("compare", help="compare omega with a gyroscope recorded in the same file")
+    c.add_argument("input", help="CSV with the pose columns and gyroscope columns (body frame, rad/s)")
+    c.add_argument("--window", type=_float_list, default=[0.02, 0.03, 0.05, 0.1], help="comma-separated windows, s (default 0.02,0.03,0.05,0.1)")
+    c.add_argument("--mode", choices=("centered", "causal"), default="centered")
+    c.add_argument("--quat-order", choices=("wxyz", "xyzw"), default="wxyz")
+    c.add_argument("--gyro-columns", type=lambda s: tuple(s.split(",")), default=("gx", "gy", "gz"), metavar="GX,GY,GZ")
+    c.set_defaults(func=cmd_compare)
 
     b = sub.add_parser("bench", help="run a benchmark and print its figures")
     b.add_argument("suite", choices=("core",), help="what to measure")

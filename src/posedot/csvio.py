@@ -38,6 +38,7 @@ class PoseTable:
     present: np.ndarray  # bool: the row carries a usable pose
     skipped: np.ndarray  # bool: malformed or invalid row skipped under on_error="skip"
     problems: list[str]  # one message per skipped row
+    extra: dict[str, np.ndarray]  # the extra_columns asked for, as floats (NaN where empty)
 
 
 def _progress(total: int, desc: str):
@@ -46,7 +47,7 @@ def _progress(total: int, desc: str):
     return tqdm(total=total, desc=desc, unit="B", unit_scale=True, disable=not sys.stderr.isatty(), leave=False)
 
 
-def read_pose_csv(path, quat_order: str = "wxyz", on_error: str = "raise") -> PoseTable:
+def read_pose_csv(path, quat_order: str = "wxyz", on_error: str = "raise", extra_columns=()) -> PoseTable:
     """Read a CSV with a header naming t (or t_ns), px, py, pz, qw, qx, qy, qz.
 
     Other columns are ignored. A row whose pose fields are empty or NaN is a
@@ -70,10 +71,12 @@ def read_pose_csv(path, quat_order: str = "wxyz", on_error: str = "raise") -> Po
         except StopIteration:
             raise CsvError(path, "file is empty; expected a header naming t (or t_ns), px, py, pz, qw, qx, qy, qz") from None
         time_column = "t_ns" if "t_ns" in header and "t" not in header else "t"
-        missing = [c for c in (time_column, *POSE_COLUMNS) if c not in header]
+        missing = [c for c in (time_column, *POSE_COLUMNS, *extra_columns) if c not in header]
         if missing:
             raise CsvError(path, f"header lacks column(s) {', '.join(missing)}; it has {', '.join(header)}", line=1)
         ti = header.index(time_column)
+        extra_idx = [header.index(c) for c in extra_columns]
+        extra_vals: list[list[float]] = []
         cols = [header.index(c) for c in POSE_COLUMNS]
         width = len(header)
         ns = time_column == "t_ns"
@@ -100,7 +103,9 @@ def read_pose_csv(path, quat_order: str = "wxyz", on_error: str = "raise") -> Po
             present.append(False)
             if len(row) != width:
                 bad[k] = f"line {line}: expected {width} fields, found {len(row)}"
+                extra_vals.append([math.nan] * len(extra_idx))
                 continue
+            extra_vals.append([_float_or_nan(row[c]) for c in extra_idx])
             try:
                 t_vals[k] = int(t_text[k]) if ns else float(t_text[k])
                 if not ns and not math.isfinite(t_vals[k]):
@@ -142,7 +147,16 @@ def read_pose_csv(path, quat_order: str = "wxyz", on_error: str = "raise") -> Po
     skipped[list(bad)] = True
     present_a &= ~skipped
     q = np.where(present_a[:, None], q / norm[:, None], np.nan)
-    return PoseTable(time_column, t_text, t, p, q, present_a, skipped, [bad[k] for k in sorted(bad)])
+    ex = np.array(extra_vals, dtype=np.float64).reshape(n, len(extra_idx))
+    extra = {c: ex[:, k] for k, c in enumerate(extra_columns)}
+    return PoseTable(time_column, t_text, t, p, q, present_a, skipped, [bad[k] for k in sorted(bad)], extra)
+
+
+def _float_or_nan(s: str) -> float:
+    try:
+        return float(s)
+    except ValueError:
+        return math.nan
 
 
 def _is_float(s: str) -> bool:

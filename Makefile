@@ -1,0 +1,37 @@
+# The two commands of the README: `make run` and `make test`. Each sets up
+# its own virtual environment from pyproject.toml on first use.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+BROAD  ?= ../shared/data/broad
+
+.PHONY: install run test bench stream-hour clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $@
+
+install: $(VENV)/.installed
+
+# The main job: estimate the bundled real trial and compare omega with its gyroscope.
+run: install
+	mkdir -p out
+	$(BIN)/posedot estimate tests/data/broad_15_excerpt.csv -o out/broad_15_estimates.csv --window 0.02
+	$(BIN)/posedot compare tests/data/broad_07_excerpt.csv
+	$(BIN)/posedot compare tests/data/broad_15_excerpt.csv
+	@if [ -d "$(BROAD)" ]; then for f in "$(BROAD)"/*.csv; do $(BIN)/posedot compare "$$f"; done; fi
+
+test: install
+	$(BIN)/python -m pytest
+
+bench: install
+	$(BIN)/posedot bench core
+
+# Streaming == batch for one hour at 1 kHz on Unix-epoch timestamps (takes minutes).
+stream-hour: install
+	$(BIN)/python scripts/stream_hour.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache
