@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 import numba
 import numpy as np
 
-from .quaternion import make_continuous
+from .quaternion import _continuous_inplace
 from .regression import N_OUT, OUT_VALID, OUTPUTS, estimate_blocks
 from .timebase import elapsed, is_ns, span, window_bounds
 from .validation import check_arrays
@@ -137,16 +137,20 @@ def estimate(
     n = len(keys)
     ns = is_ns(keys)
     everywhere = bool(present.all())
-    idx = np.arange(n) if everywhere else np.flatnonzero(present)
+    idx = slice(None) if everywhere else np.flatnonzero(present)
     k = keys[idx]
+    m = len(k)
     # a new segment starts after a long step or a dropout
-    brk = np.zeros(len(idx), dtype=bool)
+    brk = np.zeros(m, dtype=bool)
     brk[:1] = True
-    if len(idx) > 1:
-        brk[1:] = (np.diff(k) > span(max_gap, ns)) | (np.diff(idx) > 1)
-    x = np.empty((len(idx), 7))
+    if m > 1:
+        brk[1:] = np.diff(k) > span(max_gap, ns)
+        if not everywhere:
+            brk[1:] |= np.diff(idx) > 1
+    x = np.empty((m, 7))
     x[:, :3] = p[idx]
-    x[:, 3:] = make_continuous(q[idx])
+    x[:, 3:] = q[idx]
+    _continuous_inplace(x[:, 3:])
     rows, count = _estimate_segments(k, x, brk, float(window), mode, min_samples)
     if not everywhere:
         full = np.full((n, N_OUT), np.nan)

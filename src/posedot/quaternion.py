@@ -8,6 +8,7 @@ first ``[w, x, y, z]``, rotating body -> world, so that
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -105,9 +106,16 @@ def make_continuous(q: np.ndarray) -> np.ndarray:
     q and -q are the same rotation; a regression on the components needs them
     on one side of the sphere.
     """
-    q = np.asarray(q, float)
-    if len(q) < 2:
-        return q.copy()
-    flip = np.einsum("ij,ij->i", q[1:], q[:-1]) < 0
-    parity = np.concatenate([[False], np.logical_xor.accumulate(flip)])
-    return np.where(parity[:, None], -q, q)
+    out = np.array(q, dtype=float)
+    if out.ndim != 2 or out.shape[1] != 4:
+        raise ValueError(f"expected quaternions of shape (n, 4), got {out.shape}")
+    _continuous_inplace(out)
+    return out
+
+
+@njit(cache=True)
+def _continuous_inplace(q):
+    for i in range(1, len(q)):
+        if q[i, 0] * q[i - 1, 0] + q[i, 1] * q[i - 1, 1] + q[i, 2] * q[i - 1, 2] + q[i, 3] * q[i - 1, 3] < 0:
+            for c in range(4):
+                q[i, c] = -q[i, c]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from .errors import InvalidPose
 from .timebase import as_keys
@@ -52,7 +53,11 @@ def check_arrays(t, p, q, quat_order: str = "wxyz", present=None):
         if present.shape != (n,):
             raise InvalidPose("shape", f"valid must have shape ({n},), got {present.shape}")
     keys = as_keys(t)
-
+    q = to_wxyz(q, quat_order)
+    unit_q = np.empty_like(q)
+    if _all_good(keys, p, q, present, QUAT_NORM_TOLERANCE, unit_q):
+        return keys, p, unit_q, present
+    # something is wrong: find the first offending sample and say what
     if not np.issubdtype(keys.dtype, np.integer):
         bad = ~np.isfinite(keys)
         if bad.any():
@@ -68,13 +73,40 @@ def check_arrays(t, p, q, quat_order: str = "wxyz", present=None):
                 index=i,
                 t=t[i].item(),
             )
-    q = to_wxyz(q, quat_order)
     reason, norm = pose_problems(p, q, present)
     bad = np.flatnonzero(reason != "")
     if len(bad):
         i = int(bad[0])
         raise InvalidPose(str(reason[i]), problem_message(str(reason[i]), p[i], q[i], norm[i]), index=i, t=t[i].item())
     return keys, p, q / norm[:, None], present
+
+
+@njit(cache=True)
+def _all_good(keys, p, q, present, tol, unit_q):
+    """True when times increase and every present pose is finite with a near-unit quaternion.
+
+    Writes the normalised quaternions (identity for dropouts) to unit_q. One
+    pass: the fast path of check_arrays.
+    """
+    n = len(keys)
+    for i in range(n):
+        if i > 0 and not keys[i] > keys[i - 1]:  # also catches NaN
+            return False
+        if not present[i]:
+            unit_q[i, 0] = 1.0
+            unit_q[i, 1] = unit_q[i, 2] = unit_q[i, 3] = 0.0
+            continue
+        if not (np.isfinite(p[i, 0]) and np.isfinite(p[i, 1]) and np.isfinite(p[i, 2])):
+            return False
+        nn = q[i, 0] * q[i, 0] + q[i, 1] * q[i, 1] + q[i, 2] * q[i, 2] + q[i, 3] * q[i, 3]
+        norm = np.sqrt(nn)
+        if not abs(norm - 1.0) <= tol:  # also catches NaN and inf
+            return False
+        for c in range(4):
+            unit_q[i, c] = q[i, c] / norm
+    if n == 1 and keys[0] != keys[0]:
+        return False
+    return True
 
 
 def pose_problems(p: np.ndarray, q: np.ndarray, present: np.ndarray):
