@@ -27,7 +27,8 @@ test: install
 	$(BIN)/python -m pytest
 
 bench: install
-	$(BIN)/posedot bench core
+	mkdir -p out
+	$(BIN)/posedot bench core --repeat 7 --json out/bench_core.json
 
 # Streaming == batch for one hour at 1 kHz on Unix-epoch timestamps (takes minutes).
 stream-hour: install
