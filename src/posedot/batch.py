@@ -62,6 +62,12 @@ class Estimates:
             **kw,
         )
 
+    @classmethod
+    def from_rows(cls, t, p, q, rows: np.ndarray, n, window: float, mode: str) -> "Estimates":
+        """Estimates whose fields are views into solved rows (k, N_OUT) of the regression kernel."""
+        fields_out = {name: rows[:, 3 * j : 3 * j + 3] for j, name in enumerate(OUTPUTS)}
+        return cls(t=t, p=p, q=q, n=n, valid=rows[:, OUT_VALID] > 0, window=window, mode=mode, **fields_out)
+
     def take(self, index) -> "Estimates":
         """The rows at index (an int array, slice or bool mask)."""
         kw = {}
@@ -164,17 +170,7 @@ def estimate(
     if not everywhere:
         p_out[~present] = np.nan
         q_out[~present] = np.nan
-    fields_out = {name: rows[:, 3 * j : 3 * j + 3] for j, name in enumerate(OUTPUTS)}
-    return Estimates(
-        t=np.asarray(t).copy(),
-        p=p_out,
-        q=q_out,
-        n=count,
-        valid=rows[:, OUT_VALID] > 0,
-        window=float(window),
-        mode=mode,
-        **fields_out,
-    )
+    return Estimates.from_rows(np.asarray(t).copy(), p_out, q_out, rows, count, float(window), mode)
 
 
 def _estimate_segments(keys, x, brk, window, mode, min_samples):

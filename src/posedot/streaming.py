@@ -9,7 +9,7 @@ import numpy as np
 
 from .batch import Estimates, check_settings, window_reach
 from .errors import InvalidPose
-from .regression import N_FEATURES, N_OUT, OUT_VALID, OUTPUTS, direct_sums, is_narrow, prefix_sums, solve_windows
+from .regression import N_FEATURES, N_OUT, direct_sums, is_narrow, prefix_sums, solve_windows
 from .timebase import span
 from .validation import QUAT_NORM_TOLERANCE, check_quat_order
 
@@ -242,22 +242,15 @@ class StreamingEstimator:
 
     def _finish(self, emitted: list) -> Estimates:
         m = len(emitted)
-        if m == 0:
-            return Estimates.empty(0, self.window, self.mode, t=np.zeros(0, dtype=np.int64 if self._ns else float))
         keys = np.array([e[0] for e in emitted], dtype=np.int64 if self._ns else np.float64)
-        x = np.array([e[1] for e in emitted])
-        sums = np.array([e[2] for e in emitted])
-        delta = np.array([e[3] for e in emitted])
+        x = np.array([e[1] for e in emitted]).reshape(m, 7)
+        sums = np.array([e[2] for e in emitted]).reshape(m, N_FEATURES)
+        delta = np.array([e[3] for e in emitted], dtype=np.float64)
+        count = np.array([e[4] for e in emitted], dtype=np.int64)
         rows = np.empty((m, N_OUT))
-        solve_windows(sums, delta, np.ascontiguousarray(x[:, 3:]), self._h, self.min_samples, rows)
-        out = Estimates.empty(m, self.window, self.mode, t=keys)
-        out.p[:] = x[:, :3]
-        out.q[:] = x[:, 3:]
-        for k, name in enumerate(OUTPUTS):
-            getattr(out, name)[:] = rows[:, 3 * k : 3 * k + 3]
-        out.n[:] = [e[4] for e in emitted]
-        out.valid[:] = rows[:, OUT_VALID] > 0
-        return out
+        if m:
+            solve_windows(sums, delta, np.ascontiguousarray(x[:, 3:]), self._h, self.min_samples, rows)
+        return Estimates.from_rows(keys, x[:, :3], x[:, 3:], rows, count, self.window, self.mode)
 
 
 def _plain(t):
