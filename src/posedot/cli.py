@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 import numpy as np
 
@@ -102,6 +103,51 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_serve(args) -> int:
+    from posedot_service.run import serve
+
+    return serve(args.config, args.zenoh_config, args.listen, args.connect)
+
+
+def cmd_simulate(args) -> int:
+    import json
+
+    import zenoh
+    from posedot_service.simulator import simulate
+
+    conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
+    if not args.zenoh_config:
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    if args.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+    if args.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(args.listen))
+    session = zenoh.open(conf)
+    time.sleep(0.5)  # let the session reach its peers before the first put
+    try:
+        sent = simulate(
+            session,
+            bodies=args.bodies,
+            rate=args.rate,
+            duration=args.duration,
+            noise_mm=args.noise_mm,
+            noise_deg=args.noise_deg,
+            dropout=args.dropout,
+            flip=args.flip,
+            frames=args.frames,
+            key=args.key,
+            frame_key=args.frame_key,
+            with_truth=not args.no_truth,
+            seed=args.seed,
+            echo=args.echo,
+        )
+    finally:
+        session.close()
+    print(f"posedot simulate: sent {sent} poses", file=sys.stderr)
+    return 0
+
+
 def cmd_bench(args) -> int:
     from . import bench
 
@@ -133,6 +179,32 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--gyro-columns", type=lambda s: tuple(s.split(",")), default=("gx", "gy", "gz"), metavar="GX,GY,GZ")
     c.set_defaults(func=cmd_compare)
 
+    sv = sub.add_parser("serve", help="run the zenoh service")
+    sv.add_argument("--config", help="posedot settings, TOML (see config/posedot.toml)")
+    sv.add_argument("--zenoh-config", help="zenoh's own JSON5 configuration, honoured as given")
+    sv.add_argument("--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    sv.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to, e.g. tcp/router:7447 (repeatable)")
+    sv.set_defaults(func=cmd_serve)
+
+    sm = sub.add_parser("simulate", help="publish simulated mocap poses (and their truth) on zenoh")
+    sm.add_argument("--bodies", type=int, default=3)
+    sm.add_argument("--rate", type=_positive, default=200.0, help="poses per second per body")
+    sm.add_argument("--duration", type=_positive, default=None, help="seconds (default: until interrupted)")
+    sm.add_argument("--noise-mm", type=float, default=0.2, help="position noise, mm (1 σ)")
+    sm.add_argument("--noise-deg", type=float, default=0.1, help="orientation noise, degrees (1 σ)")
+    sm.add_argument("--dropout", type=float, default=0.0, help="probability that a pose is lost (valid: false)")
+    sm.add_argument("--flip", type=float, default=0.0, help="probability that a quaternion's sign is flipped")
+    sm.add_argument("--frames", action="store_true", help="publish frames of all bodies on the frame key")
+    sm.add_argument("--key", default="mocap/{body}/pose")
+    sm.add_argument("--frame-key", default="mocap/frame")
+    sm.add_argument("--no-truth", action="store_true", help="do not publish sim/<body>/truth")
+    sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--echo", action="store_true", help="print, once a second, the estimates received against the truth")
+    sm.add_argument("--connect", action="append", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
+    sm.add_argument("--listen", action="append", metavar="ENDPOINT")
+    sm.add_argument("--zenoh-config", help="zenoh's own JSON5 configuration")
+    sm.set_defaults(func=cmd_simulate)
+
     b = sub.add_parser("bench", help="run a benchmark and print its figures")
     b.add_argument("suite", choices=("core",), help="what to measure")
     b.add_argument("--repeat", type=int, default=5, help="runs per figure; the median is quoted (default 5)")
@@ -144,6 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "simulate" and not args.connect and not args.listen and not args.zenoh_config:
+        args.connect = ["tcp/127.0.0.1:7447"]
     return args.func(args)
 
 

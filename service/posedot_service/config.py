@@ -1,0 +1,153 @@
+"""Service settings: a TOML file validated by pydantic, with POSEDOT_... environment overrides.
+
+POSEDOT_<SECTION>__<KEY>=value overrides [section] key (values are parsed as
+JSON when they can be, so POSEDOT_ESTIMATOR__MODES='["causal"]' works).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, ValidationError, field_validator
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ZenohSettings(_Section):
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = ["tcp/127.0.0.1:7447"]
+    connect: list[str] = []
+    # multicast scouting finds peers on the LAN; off by default, endpoints are explicit
+    multicast_scouting: bool = False
+
+
+class InputSettings(_Section):
+    key: str = "mocap/{body}/pose"
+    frame_key: str | None = "mocap/frame"
+    quat_order: Literal["wxyz", "xyzw"] = "wxyz"
+    bodies: list[str] = []  # allow-list; empty: every body
+
+    @field_validator("key")
+    @classmethod
+    def _one_body_chunk(cls, v: str) -> str:
+        chunks = v.split("/")
+        if chunks.count("{body}") != 1 or v.count("{body}") != 1:
+            raise ValueError("must hold {body} exactly once, as a whole key chunk (e.g. 'mocap/{body}/pose')")
+        if any(c in ("*", "**") or "$" in c for c in chunks):
+            raise ValueError("must not hold wildcards besides {body}")
+        return v
+
+
+class EstimatorSettings(_Section):
+    window: PositiveFloat = 0.1
+    modes: list[Literal["centered", "causal"]] = Field(default=["centered"], min_length=1)
+    max_gap: PositiveFloat | None = None  # default: the window
+    min_samples: int = Field(default=3, ge=3)
+
+
+class ImuSettings(_Section):
+    lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    orientation: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    gravity: PositiveFloat = 9.80665
+
+
+class OutputSettings(_Section):
+    prefix: str = "posedot"
+
+    @field_validator("prefix")
+    @classmethod
+    def _plain_key(cls, v: str) -> str:
+        if not v or v.startswith("/") or v.endswith("/") or any(c in ("*", "**") or "$" in c for c in v.split("/")):
+            raise ValueError("must be a key expression without wildcards or leading/trailing '/'")
+        return v
+
+
+class HistorySettings(_Section):
+    duration: PositiveFloat = 600.0  # seconds of poses and estimates kept per body
+    max_samples: PositiveInt = 100_000  # and at most this many per body
+    max_bodies: PositiveInt = 64
+    query_cap: PositiveInt = 10_000  # replies one query may return
+
+
+class QueueSettings(_Section):
+    size: PositiveInt = 100_000
+    policy: Literal["drop", "block"] = "drop"
+    block_timeout: PositiveFloat = 0.1  # "block": longest a zenoh callback waits before dropping
+
+
+class Settings(_Section):
+    instance: str = Field(default_factory=lambda: f"{socket.gethostname()}-{os.getpid()}")
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    zenoh: ZenohSettings = ZenohSettings()
+    input: InputSettings = InputSettings()
+    estimator: EstimatorSettings = EstimatorSettings()
+    output: OutputSettings = OutputSettings()
+    history: HistorySettings = HistorySettings()
+    queue: QueueSettings = QueueSettings()
+    imu: dict[str, ImuSettings] = {}  # body name (or "*") -> virtual IMU
+
+    @field_validator("instance")
+    @classmethod
+    def _chunk(cls, v: str) -> str:
+        if not v or any(c in v for c in "/*$?#"):
+            raise ValueError("must be one key chunk (no '/', '*', '$', '?', '#')")
+        return v
+
+
+class SettingsError(ValueError):
+    """A bad setting; the message names it."""
+
+
+def _env_overrides(env) -> dict:
+    out: dict = {}
+    for name, raw in env.items():
+        if not name.startswith("POSEDOT_") or name == "POSEDOT_CONFIG":
+            continue
+        path = name[len("POSEDOT_") :].lower().split("__")
+        try:
+            value = json.loads(raw)
+        except ValueError:
+            value = raw
+        node = out
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+        node[path[-1]] = value
+    return out
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_settings(path: str | Path | None = None, env=None) -> Settings:
+    """Settings from a TOML file (optional) and the environment; SettingsError names what is wrong."""
+    env = os.environ if env is None else env
+    data: dict = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except OSError as exc:
+            raise SettingsError(f"{path}: {exc.strerror or exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise SettingsError(f"{path}: not valid TOML: {exc}") from None
+    data = _merge(data, _env_overrides(env))
+    try:
+        return Settings.model_validate(data)
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors():
+            where = ".".join(str(p) for p in err["loc"])
+            got = f" (got {err['input']!r})" if "input" in err and not isinstance(err["input"], dict) else ""
+            lines.append(f"setting {where}: {err['msg']}{got}")
+        src = f"{path}: " if path else ""
+        raise SettingsError(src + "; ".join(lines)) from None

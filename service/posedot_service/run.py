@@ -1,0 +1,61 @@
+"""`posedot serve`: open the zenoh session, run the service until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+
+import zenoh
+
+from .config import Settings, SettingsError, load_settings
+from .service import Service
+
+
+def zenoh_config(settings: Settings, zenoh_config_file=None, listen=None, connect=None) -> zenoh.Config:
+    """zenoh's own JSON5 file as given, or one built from [zenoh]; --listen/--connect add endpoints."""
+    if zenoh_config_file:
+        conf = zenoh.Config.from_file(str(zenoh_config_file))
+    else:
+        z = settings.zenoh
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(z.mode))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
+        if not listen:
+            conf.insert_json5("listen/endpoints", json.dumps(z.listen))
+        if not connect:
+            conf.insert_json5("connect/endpoints", json.dumps(z.connect))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    return conf
+
+
+def serve(config_file=None, zenoh_config_file=None, listen=None, connect=None) -> int:
+    try:
+        settings = load_settings(config_file)
+    except SettingsError as exc:
+        print(f"posedot serve: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        conf = zenoh_config(settings, zenoh_config_file, listen, connect)
+        session = zenoh.open(conf)
+    except Exception as exc:  # noqa: BLE001 - zenoh reports config and endpoint errors this way
+        print(f"posedot serve: cannot open the zenoh session: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    service = Service(settings, session)
+    service.start()
+    print(f"posedot serve: {settings.instance} running; SIGINT or SIGTERM stops", file=sys.stderr, flush=True)
+    while not stop.wait(0.5):
+        pass
+    service.stop()
+    session.close()
+    print("posedot serve: stopped", file=sys.stderr)
+    return 0
