@@ -54,6 +54,11 @@ class _RateLimitedLog:
             self._held[k] += 1
 
 
+@dataclass(frozen=True)
+class _Malformed:
+    reason: str
+
+
 @dataclass
 class _Track:
     """Everything the service holds for one body."""
@@ -172,32 +177,23 @@ class Service:
                     break
             per_body: dict[str, list] = defaultdict(list)
             for kind, key, payload, encoding, _ in items:
+                body = key.split("/")[self._body_chunk] if kind == 0 else None
                 try:
                     obj = wire.loads(payload, encoding)
                     if kind == 0:
-                        body = key.split("/")[self._body_chunk]
                         per_body[body].extend(wire.decode_poses(obj))
                     else:
                         t, entries = wire.decode_frame(obj)
-                        for body, p, qv, valid in entries:
-                            per_body[body].append((t, p, qv, valid))
+                        for name, p, qv, valid in entries:
+                            per_body[name].append((t, p, qv, valid))
                 except InvalidPose as exc:
                     self.counters["malformed"] += 1
-                    self._count_malformed(key, kind, exc)
                     self._log.warning(key, exc.reason, str(exc))
+                    if body is not None:  # counted on the body, in order
+                        per_body[body].append(_Malformed(exc.reason))
             with self._lock:
                 for body, samples in per_body.items():
                     self._process(body, samples)
-
-    def _count_malformed(self, key: str, kind: int, exc: InvalidPose) -> None:
-        if kind != 0:
-            return
-        body = key.split("/")[self._body_chunk]
-        with self._lock:
-            track = self._tracks.get(body)
-            if track is not None:
-                track.received += 1
-                track.rejected[exc.reason] += 1
 
     def _track(self, body: str) -> _Track | None:
         track = self._tracks.get(body)
@@ -236,6 +232,9 @@ class Service:
         track.received += len(samples)
         run: list = []
         for sample in samples + [None]:
+            if isinstance(sample, _Malformed):
+                track.rejected[sample.reason] += 1
+                continue
             if sample is not None and sample[3]:
                 run.append(sample)
                 continue

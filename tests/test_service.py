@@ -1,0 +1,221 @@
+"""The zenoh service end to end, on real sessions over loopback."""
+
+import json
+import math
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+import posedot
+from helpers import noisy
+from posedot.synthetic import jittered_times, truth
+from posedot_service import Service, load_settings
+from zenoh_helpers import Collector, config, endpoint, free_port, get, wait_for
+
+MP = zenoh.Encoding("application/msgpack")
+JS = zenoh.Encoding.APPLICATION_JSON
+FIELDS = ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega")
+
+
+@pytest.fixture
+def lab(tmp_path):
+    """A running service (peer, listening on a free port) and a client session connected to it."""
+    made = []
+
+    def make(env=None, **settings_env):
+        env = {f"POSEDOT_{k.upper()}": v for k, v in (env or {}).items()}
+        port = free_port()
+        settings = load_settings(env={"POSEDOT_INSTANCE": f"test{port}", **env})
+        srv_session = zenoh.open(config(listen=endpoint(port)))
+        service = Service(settings, srv_session)
+        service.start()
+        client = zenoh.open(config(connect=endpoint(port)))
+        time.sleep(0.3)
+        made.append((service, srv_session, client))
+        return service, client
+
+    yield make
+    for service, srv_session, client in made:
+        if service._running.is_set():
+            service.stop()
+        client.close()
+        srv_session.close()
+
+
+def _poses(n=300, rate=200.0, seed=0):
+    t = 1_700_000_000.0 + jittered_times(n, rate, seed=seed)
+    tr = truth(t - t[0])
+    p, q = noisy(tr, 3e-4, 0.1, seed=seed, flip=0.2)
+    return t, p, q
+
+
+def _check_against_batch(msgs, t, p, q, window, mode):
+    assert [m["t"] for m in msgs] == t.tolist()  # every pose, once, in order, t as carried
+    ref = posedot.estimate(t, p, q, window=window, mode=mode)
+    assert [m["valid"] for m in msgs] == ref.valid.tolist()
+    for k in FIELDS:
+        got = np.array([m[k] for m in msgs], dtype=float)
+        scale = np.nanmax(np.abs(getattr(ref, k)))
+        assert np.nanmax(np.abs(got - getattr(ref, k))) <= 1e-9 * scale, k
+    assert [m["n"] for m in msgs] == ref.n.tolist()
+
+
+def test_estimates_over_zenoh_equal_core_batch(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["centered", "causal"]', "ESTIMATOR__WINDOW": "0.05"})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses()
+    t2, p2, q2 = _poses(seed=1)
+    pub_a = client.declare_publisher("mocap/drone1/pose", encoding=MP)
+    for i in range(len(t)):
+        pub_a.put(msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}))
+        client.put("mocap/drone2/pose", json.dumps({"t": float(t2[i]), "p": p2[i].tolist(), "q": q2[i].tolist()}), encoding=JS)
+    wait_for(lambda: len(out.messages("drone1", "causal")) == len(t) and len(out.messages("drone2", "causal")) == len(t), what="causal estimates")
+    service.stop()  # drains and emits the pending centred estimates
+    wait_for(lambda: len(out.messages("drone2", "centered")) == len(t), what="centred estimates")
+    for body, (tt, pp, qq) in (("drone1", (t, p, q)), ("drone2", (t2, p2, q2))):
+        for mode in ("centered", "causal"):
+            _check_against_batch(out.messages(body, mode), tt, pp, qq, 0.05, mode)
+    key, msg, ts, enc = out.items[0]
+    assert key.startswith("posedot/drone") and key.endswith("/state") and enc == "application/msgpack" and ts is not None
+    assert posedot.wire.StateMessage.model_validate(msg).window == 0.05
+
+
+def test_batches_frames_ns_and_xyzw(lab):
+    service, client = lab({"INPUT__QUAT_ORDER": "xyzw", "ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=200)
+    t_ns = (np.round((t - 1_700_000_000.0) * 1e9)).astype(np.int64) + 1_700_000_000 * 10**9
+    xyzw = q[:, [1, 2, 3, 0]]
+    for a in range(0, 200, 50):  # batch messages, column by column, with int ns times
+        client.put("mocap/batched/pose", msgpack.packb({"t_ns": t_ns[a : a + 50].tolist(), "p": p[a : a + 50].tolist(), "q": xyzw[a : a + 50].tolist()}), encoding=MP)
+    for i in range(200):  # frames of two bodies
+        client.put("mocap/frame", msgpack.packb({"t": float(t[i]), "bodies": {"f1": {"p": p[i].tolist(), "q": xyzw[i].tolist()}, "f2": {"p": (p[i] + 1).tolist(), "q": xyzw[i].tolist()}}}), encoding=MP)
+    wait_for(lambda: all(len(out.messages(b)) == 200 for b in ("batched", "f1", "f2")), what="estimates")
+    batched = out.messages("batched")
+    assert [m["t_ns"] for m in batched] == t_ns.tolist()
+    ref = posedot.estimate(t_ns, p, q, window=0.1, mode="causal")
+    got = np.array([m["omega"] for m in batched])
+    assert np.nanmax(np.abs(got - ref.omega)) <= 1e-9 * np.nanmax(np.abs(ref.omega))
+    _check_against_batch(out.messages("f1"), t, p, q, 0.1, "causal")
+    _check_against_batch(out.messages("f2"), t, p + 1, q, 0.1, "causal")
+
+
+def test_bad_input_is_counted_and_loses_no_valid_sample(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=200)
+    bad = [
+        (b"\xc1\xc1garbage", MP),
+        (b"{not json", JS),
+        (msgpack.packb([1, 2, 3]), MP),
+        (msgpack.packb({"p": [0, 0, 0], "q": [1, 0, 0, 0]}), MP),  # no time
+        (msgpack.packb({"t": "noon", "p": [0, 0, 0], "q": [1, 0, 0, 0]}), MP),
+        (msgpack.packb({"t": 1.7e9 + 5, "p": [0, 0], "q": [1, 0, 0, 0]}), MP),
+        (msgpack.packb({"t": 1.7e9 + 5, "p": [0, 0, 0], "q": [0, 0, 0, 0]}), MP),
+        (msgpack.packb({"t": 1.7e9 + 5, "p": [0, float("nan"), 0], "q": [1, 0, 0, 0]}), MP),
+    ]
+    sent_bad = 0
+    for i in range(len(t)):
+        if i % 10 == 5:
+            payload, enc = bad[(i // 10) % len(bad)]
+            client.put("mocap/robot/pose", payload, encoding=enc)
+            sent_bad += 1
+        if i % 25 == 7:  # an old timestamp: rejected as non-increasing
+            client.put("mocap/robot/pose", msgpack.packb({"t": float(t[i - 3]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
+            sent_bad += 1
+        client.put("mocap/robot/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
+    wait_for(lambda: len(out.messages("robot")) == len(t), what="every valid sample's estimate")
+    _check_against_batch(out.messages("robot"), t, p, q, 0.1, "causal")
+    (key, status), = get(client, "posedot/@status")[0]
+    robot = status["bodies"]["robot"]
+    assert sum(robot["rejected"].values()) == sent_bad
+    assert {"undecodable", "missing_field", "time_type", "shape", "zero_quaternion", "nonfinite_position", "non_increasing_time"} <= set(robot["rejected"])
+    assert robot["published"] == len(t) and status["queue"]["dropped"] == 0
+
+
+def test_queries_latest_range_limit_cap_and_reestimate(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["causal", "centered"]', "HISTORY__QUERY_CAP": "150"})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=300)
+    for body, shift in (("a", 0.0), ("b", 1.0)):
+        client.put(f"mocap/{body}/pose", msgpack.packb({"t": t.tolist(), "p": (p + shift).tolist(), "q": q.tolist()}), encoding=MP)
+    wait_for(lambda: len(out.messages("b", "causal")) == 300 and len(out.messages("b", "centered")) >= 280, what="estimates")
+
+    ok, err = get(client, "posedot/a/state")
+    assert not err and len(ok) == 1 and ok[0][1]["t"] == t[-1] and ok[0][1]["mode"] == "causal"
+    ok, _ = get(client, "posedot/a/state?mode=centered")
+    assert ok[0][1]["mode"] == "centered" and ok[0][1]["t"] < t[-1]
+    ok, _ = get(client, "posedot/*/state")  # wildcard: every body
+    assert sorted(k for k, _ in ok) == ["posedot/a/state", "posedot/b/state"]
+
+    lo, hi = float(t[100]), float(t[199])
+    ok, err = get(client, f"posedot/a/state?_time=[{lo!r}..{hi!r}]")
+    assert not err and [m["t"] for _, m in ok] == t[100:200].tolist()
+    ok, err = get(client, f"posedot/a/state?_time=]{lo!r}..{hi!r}[")
+    assert [m["t"] for _, m in ok] == t[101:199].tolist()
+    ok, err = get(client, "posedot/a/state?_time=[..]")  # 300 > cap of 150
+    assert not ok and "cap of 150" in err[0]
+    ok, err = get(client, "posedot/a/state?_time=[..];limit=20")
+    assert not err and [m["t"] for _, m in ok] == t[:20].tolist()
+    ok, err = get(client, "posedot/a/state?_time=[..];limit=151")
+    assert not ok and "over the server's cap" in err[0]
+    ok, err = get(client, "posedot/a/state?_time=[now(-1000w)..now()]")  # Unix-epoch stream: now() applies
+    assert not ok and "cap" in err[0]
+    ok, err = get(client, "posedot/a/state?_time=[yesterday..]")
+    assert not ok and "not a time" in err[0]
+
+    # re-estimate a past range with another window and mode, from the retained raw poses
+    ok, err = get(client, f"posedot/a/estimate?_time=[{lo!r}..{hi!r}];window=0.05;mode=centered")
+    assert not err and len(ok) == 100
+    ref = posedot.estimate(t, p, q, window=0.05, mode="centered")
+    got = np.array([m["omega"] for _, m in ok])
+    assert np.abs(got - ref.omega[100:200]).max() <= 1e-9 * np.abs(ref.omega).max()
+    assert all(m["window"] == 0.05 for _, m in ok)
+    ok, err = get(client, f"posedot/a/estimate?t={float(t[150]) + 1e-4!r};window=0.2")
+    assert len(ok) == 1 and ok[0][1]["t"] == t[150]
+    ok, err = get(client, "posedot/a/estimate?window=-1")
+    assert not ok and "window" in err[0]
+
+    ok, err = get(client, f"posedot/b/pose?_time=[{lo!r}..{hi!r}]")
+    assert len(ok) == 100 and np.allclose([m["p"] for _, m in ok], p[100:200] + 1)
+
+    alive = [str(r.ok.key_expr) for r in client.liveliness().get("posedot/@alive/*")]
+    assert alive == [f"posedot/@alive/{service.settings.instance}"]
+
+
+def test_max_bodies_and_allow_list(lab):
+    service, client = lab({"HISTORY__MAX_BODIES": "2", "ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=20)
+    for body in ("one", "two", "three", "four"):
+        client.put(f"mocap/{body}/pose", msgpack.packb({"t": t.tolist(), "p": p.tolist(), "q": q.tolist()}), encoding=MP)
+    wait_for(lambda: len(out.messages("two")) == 20, what="estimates")
+    time.sleep(0.2)
+    assert not out.messages("three") and not out.messages("four")
+    (_, status), = get(client, "posedot/@status")[0]
+    assert set(status["bodies"]) == {"one", "two"} and status["counters"]["rejected_bodies"] == 2
+
+
+def test_dropouts_split_the_stream(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=100)
+    valid = np.ones(100, dtype=bool)
+    valid[40] = False
+    for i in range(100):
+        msg = {"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()} if valid[i] else {"t": float(t[i]), "valid": False}
+        client.put("mocap/x/pose", msgpack.packb(msg), encoding=MP)
+    wait_for(lambda: len(out.messages("x")) == 99, what="estimates")
+    ref = posedot.estimate(t, p, q, window=0.1, mode="causal", valid=valid)
+    got = out.messages("x")
+    assert [m["t"] for m in got] == t[valid].tolist()
+    assert [m["n"] for m in got] == ref.n[valid].tolist()

@@ -1,0 +1,70 @@
+"""Real zenoh sessions on 127.0.0.1 for the tests: multicast scouting off, ports chosen here."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+import zenoh
+
+from posedot import wire
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def config(listen=None, connect=None, mode: str = "peer") -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
+    c.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
+    return c
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def wait_for(cond, timeout: float = 10.0, what: str = "condition"):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+class Collector:
+    """Subscribes to a key expression and keeps the decoded messages."""
+
+    def __init__(self, session: zenoh.Session, key: str):
+        self.items: list = []
+        self._lock = threading.Lock()
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample):
+        msg = wire.loads(sample.payload.to_bytes(), str(sample.encoding))
+        with self._lock:
+            self.items.append((str(sample.key_expr), msg, sample.timestamp, str(sample.encoding)))
+
+    def messages(self, body=None, mode=None):
+        with self._lock:
+            return [m for _, m, _, _ in self.items if (body is None or m["body"] == body) and (mode is None or m["mode"] == mode)]
+
+
+def get(session: zenoh.Session, selector: str, timeout: float = 10.0):
+    """All replies to a query (consolidation NONE): ([(key, decoded)], [error strings])."""
+    ok, err = [], []
+    for r in session.get(selector, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout):
+        if r.ok is not None:
+            enc = str(r.ok.encoding)
+            ok.append((str(r.ok.key_expr), wire.loads(r.ok.payload.to_bytes(), enc)))
+        else:
+            err.append(r.err.payload.to_string())
+    return ok, err
