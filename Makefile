@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 BROAD  ?= ../shared/data/broad
 
-.PHONY: install run test bench stream-hour clean
+.PHONY: install run offline test bench stream-hour clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,8 +15,15 @@ $(VENV)/.installed: pyproject.toml
 
 install: $(VENV)/.installed
 
-# The main job: estimate the bundled real trial and compare omega with its gyroscope.
+# The main job: the service on the embedded default (a zenoh peer on 127.0.0.1:7447) and the
+# simulator publishing to it; the simulator prints the estimates arriving against the truth.
 run: install
+	@$(BIN)/posedot serve & pid=$$!; \
+	trap 'kill -TERM $$pid 2>/dev/null; wait $$pid' EXIT; \
+	$(BIN)/posedot simulate --bodies 3 --rate 200 --duration 10 --wait 60 --echo
+
+# Offline: estimate the bundled real trial and compare omega with its gyroscope.
+offline: install
 	mkdir -p out
 	$(BIN)/posedot estimate tests/data/broad_15_excerpt.csv -o out/broad_15_estimates.csv --window 0.02
 	$(BIN)/posedot compare tests/data/broad_07_excerpt.csv

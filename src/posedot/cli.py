@@ -124,6 +124,14 @@ def cmd_simulate(args) -> int:
     if args.listen:
         conf.insert_json5("listen/endpoints", json.dumps(args.listen))
     session = zenoh.open(conf)
+    if args.wait:
+        deadline = time.monotonic() + args.wait
+        while not [r for r in session.liveliness().get("posedot/@alive/*") if r.ok]:
+            if time.monotonic() > deadline:
+                print(f"posedot simulate: no posedot service answered within {args.wait:g} s", file=sys.stderr)
+                session.close()
+                return 1
+            time.sleep(0.2)
     time.sleep(0.5)  # let the session reach its peers before the first put
     try:
         sent = simulate(
@@ -200,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--no-truth", action="store_true", help="do not publish sim/<body>/truth")
     sm.add_argument("--seed", type=int, default=0)
     sm.add_argument("--echo", action="store_true", help="print, once a second, the estimates received against the truth")
+    sm.add_argument("--wait", type=float, default=0.0, metavar="S", help="first wait up to S seconds for a posedot service to be alive")
     sm.add_argument("--connect", action="append", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
     sm.add_argument("--listen", action="append", metavar="ENDPOINT")
     sm.add_argument("--zenoh-config", help="zenoh's own JSON5 configuration")
