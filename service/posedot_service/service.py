@@ -289,9 +289,9 @@ class Service:
         if m == 0:
             return
         imu = track.imu.measure(est) if track.imu is not None else None
-        for i in range(m):
-            payload = wire.dumps(wire.state_dict(track.name, est, i, imu))
-            track.publisher.put(payload, timestamp=self.session.new_timestamp())
+        put, stamp = track.publisher.put, self.session.new_timestamp
+        for msg in wire.state_dicts(track.name, est, imu):
+            put(wire.dumps(msg), timestamp=stamp())
         track.published += m
         hist = track.estimates.get(mode)
         if hist is None:
@@ -399,7 +399,7 @@ class Service:
             est = _rows_to_estimates(keys, rows, self.settings.estimator.window, extra)
             imu = self._tracks[body].imu
             reading = imu.measure(est) if imu is not None else None
-            return [(f"{self.prefix}/{body}/state", wire.dumps(wire.state_dict(body, est, i, reading))) for i in range(len(est))]
+            return [(f"{self.prefix}/{body}/state", wire.dumps(msg)) for msg in wire.state_dicts(body, est, reading)]
         # re-estimate
         present = rows[:, 7] > 0
         if present.sum() == 0:
@@ -415,8 +415,9 @@ class Service:
             idx = [i for i in np.flatnonzero(present) if opts.time.contains(secs[i])]
         else:
             idx = list(np.flatnonzero(present))
-        reading = extra.measure(est) if extra is not None else None
-        return [(out_key, wire.dumps(wire.state_dict(body, est, i, reading))) for i in idx]
+        sub = est.take(np.asarray(idx, dtype=np.int64))
+        reading = extra.measure(sub) if extra is not None else None
+        return [(out_key, wire.dumps(msg)) for msg in wire.state_dicts(body, sub, reading)]
 
     # -- status -----------------------------------------------------------------------
     def status(self) -> dict:

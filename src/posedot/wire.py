@@ -107,12 +107,15 @@ def _time_of(msg: dict, where: str):
     raise InvalidPose("missing_field", f"{where}needs t (seconds) or t_ns (nanoseconds)")
 
 
+_NUMBER = (int, float)
+
+
 def _vector(msg: dict, name: str, size: int, where: str):
     v = msg.get(name)
     if not isinstance(v, (list, tuple)) or len(v) != size:
         raise InvalidPose("missing_field" if v is None else "shape", f"{where}{name} must be a list of {size} numbers")
     for x in v:
-        if isinstance(x, bool) or not isinstance(x, (int, float)):
+        if type(x) not in _NUMBER and (isinstance(x, bool) or not isinstance(x, _NUMBER)):
             raise InvalidPose("type", f"{where}{name} must hold numbers, got {type(x).__name__}")
     return v
 
@@ -171,34 +174,32 @@ def decode_frame(obj: Any) -> tuple[Any, list[tuple]]:
     return t, out
 
 
-def _finite_list(a: np.ndarray) -> list:
-    return [None if not math.isfinite(x) else x for x in a.tolist()]
+_STATE_FIELDS = ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha")
 
 
-def state_dict(body: str, est, i: int, imu=None, json_safe: bool = False) -> dict:
-    """Row i of Estimates as a state message (NaN becomes null when json_safe)."""
-    conv = _finite_list if json_safe else (lambda a: a.tolist())
-    t = est.t[i].item()
-    out = {
-        "body": body,
-        ("t_ns" if isinstance(t, int) else "t"): t,
-        "p": conv(est.p[i]),
-        "q": conv(est.q[i]),
-        "v": conv(est.v[i]),
-        "omega": conv(est.omega[i]),
-        "a": conv(est.a[i]),
-        "alpha": conv(est.alpha[i]),
-        "v_world": conv(est.v_world[i]),
-        "a_world": conv(est.a_world[i]),
-        "sigma_v": conv(est.sigma_v[i]),
-        "sigma_omega": conv(est.sigma_omega[i]),
-        "sigma_a": conv(est.sigma_a[i]),
-        "sigma_alpha": conv(est.sigma_alpha[i]),
-        "n": int(est.n[i]),
-        "valid": bool(est.valid[i]),
-        "window": est.window,
-        "mode": est.mode,
-    }
+def state_dicts(body: str, est, imu=None, json_safe: bool = False) -> list[dict]:
+    """Every row of Estimates as a state message (NaN becomes null when json_safe)."""
+    cols = [getattr(est, f) for f in _STATE_FIELDS]
     if imu is not None:
-        out["imu"] = {"accel": conv(imu.accel[i]), "gyro": conv(imu.gyro[i])}
+        cols += [imu.accel, imu.gyro]
+    table = np.concatenate(cols, axis=1).tolist()  # one conversion for the whole batch
+    widths = [c.shape[1] for c in cols]
+    edges = np.concatenate([[0], np.cumsum(widths)]).tolist()
+    names = list(_STATE_FIELDS)
+    tkey = "t_ns" if est.t.dtype.kind in "iu" else "t"
+    ts, ns, valid = est.t.tolist(), est.n.tolist(), est.valid.tolist()
+    out = []
+    for i, row in enumerate(table):
+        if json_safe:
+            row = [x if math.isfinite(x) else None for x in row]
+        msg = {"body": body, tkey: ts[i]}
+        for k, name in enumerate(names):
+            msg[name] = row[edges[k] : edges[k + 1]]
+        msg["n"] = ns[i]
+        msg["valid"] = valid[i]
+        msg["window"] = est.window
+        msg["mode"] = est.mode
+        if imu is not None:
+            msg["imu"] = {"accel": row[edges[-3] : edges[-2]], "gyro": row[edges[-2] : edges[-1]]}
+        out.append(msg)
     return out
