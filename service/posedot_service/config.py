@@ -60,6 +60,9 @@ class ImuSettings(_Section):
 
 class OutputSettings(_Section):
     prefix: str = "posedot"
+    # a full transmit queue: "block" waits (nothing is lost; a slow link slows the service and
+    # its input queue fills, counted), "drop" drops estimates silently, as zenoh does by default
+    congestion_control: Literal["block", "drop"] = "block"
 
     @field_validator("prefix")
     @classmethod

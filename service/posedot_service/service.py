@@ -106,6 +106,7 @@ class Service:
     # -- lifecycle ------------------------------------------------------------
     def start(self) -> None:
         s, z = self.settings, self.session
+        _warm_up()
         self._running.set()
         self._threads = [
             threading.Thread(target=self._work, name="posedot-estimate", daemon=True),
@@ -219,7 +220,8 @@ class Service:
         }
         imu_cfg = s.imu.get(body, s.imu.get("*"))
         imu = posedot.VirtualImu(imu_cfg.lever_arm, imu_cfg.orientation, imu_cfg.gravity) if imu_cfg else None
-        pub = self.session.declare_publisher(f"{self.prefix}/{body}/state", encoding=_MSGPACK)
+        cc = zenoh.CongestionControl.BLOCK if s.output.congestion_control == "block" else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(f"{self.prefix}/{body}/state", encoding=_MSGPACK, congestion_control=cc)
         track = _Track(body, est, imu, pub)
         self._tracks[body] = track
         log.info("new body %s", body)
@@ -290,8 +292,8 @@ class Service:
             return
         imu = track.imu.measure(est) if track.imu is not None else None
         put, stamp = track.publisher.put, self.session.new_timestamp
-        for msg in wire.state_dicts(track.name, est, imu):
-            put(wire.dumps(msg), timestamp=stamp())
+        for payload in wire.pack_states(track.name, est, imu):
+            put(payload, timestamp=stamp())
         track.published += m
         hist = track.estimates.get(mode)
         if hist is None:
@@ -399,7 +401,7 @@ class Service:
             est = _rows_to_estimates(keys, rows, self.settings.estimator.window, extra)
             imu = self._tracks[body].imu
             reading = imu.measure(est) if imu is not None else None
-            return [(f"{self.prefix}/{body}/state", wire.dumps(msg)) for msg in wire.state_dicts(body, est, reading)]
+            return [(f"{self.prefix}/{body}/state", payload) for payload in wire.pack_states(body, est, reading)]
         # re-estimate
         present = rows[:, 7] > 0
         if present.sum() == 0:
@@ -417,7 +419,7 @@ class Service:
             idx = list(np.flatnonzero(present))
         sub = est.take(np.asarray(idx, dtype=np.int64))
         reading = extra.measure(sub) if extra is not None else None
-        return [(out_key, wire.dumps(msg)) for msg in wire.state_dicts(body, sub, reading)]
+        return [(out_key, payload) for payload in wire.pack_states(body, sub, reading)]
 
     # -- status -----------------------------------------------------------------------
     def status(self) -> dict:
@@ -452,6 +454,19 @@ class Service:
             "counters": dict(self.counters),
             "bodies": bodies,
         }
+
+
+def _warm_up() -> None:
+    """Load the compiled kernels now, so that the first poses do not wait for them."""
+    t = np.arange(40) / 100.0
+    p, q = np.zeros((40, 3)), np.tile([1.0, 0, 0, 0], (40, 1))
+    for mode in ("centered", "causal"):
+        est = posedot.StreamingEstimator(window=0.1, mode=mode)
+        est.push_many(t.tolist(), p, q)
+        est.push_many((t + 1.0).tolist(), p, q)
+        est.flush()
+        posedot.estimate(t, p, q, mode=mode)
+        posedot.estimate((t * 1e9).astype(np.int64), p, q, mode=mode)
 
 
 def _key_to_s(keys):

@@ -157,6 +157,10 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    if args.suite == "service":
+        from posedot_service import bench as service_bench
+
+        return service_bench.main(args)
     from . import bench
 
     return bench.main(args)
@@ -215,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.set_defaults(func=cmd_simulate)
 
     b = sub.add_parser("bench", help="run a benchmark and print its figures")
-    b.add_argument("suite", choices=("core",), help="what to measure")
+    b.add_argument("suite", choices=("core", "service"), help="what to measure: the numerical core, or the service end to end")
     b.add_argument("--repeat", type=int, default=5, help="runs per figure; the median is quoted (default 5)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke test")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")

@@ -203,3 +203,105 @@ def state_dicts(body: str, est, imu=None, json_safe: bool = False) -> list[dict]
             msg["imu"] = {"accel": row[edges[-3] : edges[-2]], "gyro": row[edges[-2] : edges[-1]]}
         out.append(msg)
     return out
+
+
+def _key(name: str) -> bytes:
+    raw = name.encode()
+    return bytes([0xA0 | len(raw)]) + raw
+
+
+def _str(value: str) -> bytes:
+    raw = value.encode()
+    if len(raw) < 32:
+        return bytes([0xA0 | len(raw)]) + raw
+    if len(raw) < 256:
+        return bytes([0xD9, len(raw)]) + raw
+    return bytes([0xDA]) + len(raw).to_bytes(2, "big") + raw
+
+
+_LAYOUTS: dict = {}
+
+
+def _layout(body: str, ns: bool, mode: str, with_imu: bool):
+    """A state message's bytes with blanks for the numbers: (template, float offsets, t/n offsets, valid offset)."""
+    key = (body, ns, mode, with_imu)
+    if key in _LAYOUTS:
+        return _LAYOUTS[key]
+    parts: list[bytes] = []
+    floats: list[int] = []
+    ints: list[int] = []
+    size = 0
+
+    def add(b: bytes):
+        nonlocal size
+        parts.append(b)
+        size += len(b)
+
+    def add_float():
+        add(b"\xcb")
+        floats.append(size)
+        add(b"\x00" * 8)
+
+    def add_int():
+        add(b"\xd3")
+        ints.append(size)
+        add(b"\x00" * 8)
+
+    entries = 18 + (1 if with_imu else 0)
+    add(b"\xde" + entries.to_bytes(2, "big"))
+    add(_key("body") + _str(body))
+    add(_key("t_ns" if ns else "t"))
+    add_int() if ns else add_float()
+    for name in _STATE_FIELDS:
+        add(_key(name))
+        width = 4 if name == "q" else 3
+        add(bytes([0x90 | width]))
+        for _ in range(width):
+            add_float()
+    add(_key("n"))
+    add_int()
+    add(_key("valid"))
+    valid_at = size
+    add(b"\xc3")
+    add(_key("window"))
+    add_float()
+    add(_key("mode") + _str(mode))
+    if with_imu:
+        add(_key("imu") + b"\x82")
+        for name in ("accel", "gyro"):
+            add(_key(name) + b"\x93")
+            for _ in range(3):
+                add_float()
+    out = (np.frombuffer(b"".join(parts), dtype=np.uint8), np.array(floats), np.array(ints), valid_at)
+    _LAYOUTS[key] = out
+    return out
+
+
+_BYTE = np.arange(8)
+
+
+def pack_states(body: str, est, imu=None) -> list[bytes]:
+    """Every row of Estimates as a msgpack state message, encoded for the whole batch at once.
+
+    The same map as state_dicts() gives, in a fixed layout (float64 and int64
+    everywhere), so that numpy fills every message's numbers in a few passes.
+    """
+    m = len(est)
+    if m == 0:
+        return []
+    ns = est.t.dtype.kind in "iu"
+    template, f_off, i_off, valid_at = _layout(body, ns, est.mode, imu is not None)
+    cols = [] if ns else [est.t[:, None].astype(np.float64)]
+    cols += [getattr(est, f) for f in _STATE_FIELDS]
+    cols.append(np.full((m, 1), est.window))
+    if imu is not None:
+        cols += [imu.accel, imu.gyro]
+    vals = np.concatenate(cols, axis=1).astype(">f8")
+    buf = np.tile(template, (m, 1))
+    buf[:, f_off[:, None] + _BYTE] = vals.view(np.uint8).reshape(m, len(f_off), 8)
+    ints = np.stack(([est.t] if ns else []) + [est.n], axis=1).astype(">i8")
+    buf[:, i_off[:, None] + _BYTE] = ints.view(np.uint8).reshape(m, len(i_off), 8)
+    buf[:, valid_at] = np.where(est.valid, 0xC3, 0xC2)
+    data = buf.tobytes()
+    size = buf.shape[1]
+    return [data[k * size : (k + 1) * size] for k in range(m)]

@@ -1,0 +1,171 @@
+"""`posedot bench service`: end to end through zenoh on one machine.
+
+Three processes: a load generator publishing poses (posedot_service.loadgen),
+the service (`posedot serve`, causal mode), and this process subscribing to
+the estimates. The raw baseline runs the same load generator straight into a
+subscriber, with no service between. Latency is receive time minus the
+pose's capture time, which the load generator stamps with the wall clock.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import numpy as np
+import zenoh
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _conf(listen=None, connect=None) -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
+    c.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
+    return c
+
+
+class _Counter:
+    def __init__(self, frames: bool, sample_every: int = 7):
+        self.count = 0
+        self.latencies: list[float] = []
+        self.first = self.last = None
+        self._frames = frames
+        self._every = sample_every
+        self._lock = threading.Lock()
+
+    def on_sample(self, sample) -> None:
+        now = time.time()
+        with self._lock:
+            self.count += 1
+            k = self.count
+            if self.first is None:
+                self.first = now
+            self.last = now
+        if self._frames or k % self._every == 0:
+            msg = msgpack.unpackb(sample.payload.to_bytes())
+            with self._lock:
+                if self._frames:
+                    self.count += len(msg["bodies"]) - 1
+                self.latencies.append(now - msg["t"])
+
+
+def _run(case: dict, through_service: bool) -> dict:
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    env = {
+        **os.environ,
+        "POSEDOT_INSTANCE": f"bench{port}",
+        "POSEDOT_ESTIMATOR__MODES": '["causal"]',
+        "POSEDOT_HISTORY__MAX_BODIES": "1000",
+        "POSEDOT_QUEUE__SIZE": "2000000",
+        "POSEDOT_LOG_LEVEL": "WARNING",
+    }
+    service = None
+    counter = _Counter(frames=case["frames"] and not through_service)
+    if through_service:
+        service = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", ep], env=env, stderr=subprocess.DEVNULL)
+        session = zenoh.open(_conf(connect=ep))
+        deadline = time.monotonic() + 60
+        while not [r for r in session.liveliness().get("posedot/@alive/*") if r.ok]:
+            if time.monotonic() > deadline:
+                raise RuntimeError("the service did not start")
+            time.sleep(0.2)
+        sub = session.declare_subscriber("posedot/*/state", counter.on_sample)
+    else:
+        session = zenoh.open(_conf(listen=ep))
+        sub = session.declare_subscriber(case["frame_key"] if case["frames"] else "mocap/*/pose", counter.on_sample)
+    start_at = time.time() + 2.0
+    gen = subprocess.run(
+        [
+            sys.executable, "-m", "posedot_service.loadgen", "--connect", ep,
+            "--bodies", str(case["bodies"]), "--rate", str(case["rate"]), "--duration", str(case["duration"]),
+            "--start-at", str(start_at), *(["--frames"] if case["frames"] else []),
+        ],
+        capture_output=True, text=True, timeout=600,
+    )
+    if gen.returncode != 0:
+        raise RuntimeError(f"load generator failed: {gen.stderr[-2000:]}")
+    report = json.loads(gen.stdout.strip().splitlines()[-1])
+    expected = report["sent"]
+    # wait until everything arrived or nothing more comes
+    last, still = -1, time.monotonic()
+    while counter.count < expected and time.monotonic() - still < 3.0:
+        time.sleep(0.1)
+        if counter.count != last:
+            last, still = counter.count, time.monotonic()
+    status = None
+    if through_service:
+        for r in session.get("posedot/@status", timeout=10):
+            if r.ok:
+                status = json.loads(r.ok.payload.to_string())
+    sub.undeclare()
+    session.close()
+    if service is not None:
+        service.terminate()
+        service.wait(timeout=60)
+    lat = np.array(counter.latencies) * 1e3
+    span = (counter.last - counter.first) if counter.first and counter.last and counter.last > counter.first else float("nan")
+    return {
+        "sent": expected,
+        "received": counter.count,
+        "lost": expected - counter.count,
+        "offered_per_s": expected / report["seconds"],
+        "received_per_s": counter.count / span if span == span else float("nan"),
+        "generator_late_ticks": report["late"],
+        "latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else float("nan"),
+        "latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else float("nan"),
+        "queue_dropped": status["queue"]["dropped"] if status else None,
+        "rejected": sum(sum(b["rejected"].values()) for b in status["bodies"].values()) if status else None,
+    }
+
+
+CASES = {
+    "per_pose_36k": {"bodies": 100, "rate": 360.0, "duration": 5.0, "frames": False},
+    "frames_300k": {"bodies": 100, "rate": 3000.0, "duration": 3.0, "frames": True},
+    "latency_20k": {"bodies": 50, "rate": 400.0, "duration": 5.0, "frames": False},
+}
+
+
+def main(args) -> int:
+    repeat = max(1, args.repeat)
+    quick = args.quick
+    results: dict = {}
+    for name, case in CASES.items():
+        case = {**case, "frame_key": "mocap/frame"}
+        if quick:
+            case["duration"] = 1.0
+        runs = {"raw": [], "service": []}
+        for _ in range(repeat):
+            for mode in ("raw", "service"):
+                runs[mode].append(_run(case, through_service=(mode == "service")))
+        med = {mode: {k: statistics.median([r[k] for r in rs if r[k] is not None] or [float("nan")]) for k in rs[0]} for mode, rs in runs.items()}
+        med["ratio_received_per_s"] = med["service"]["received_per_s"] / med["raw"]["received_per_s"]
+        med["case"] = case
+        results[name] = med
+        r, s = med["raw"], med["service"]
+        print(
+            f"{name}: offered {s['offered_per_s']:.0f} poses/s ({case['bodies']} bodies at {case['rate']:g} Hz{', frames' if case['frames'] else ''}); "
+            f"raw zenoh received {r['received_per_s']:.0f}/s, lost {r['lost']:.0f}, p50 {r['latency_ms_p50']:.2f} ms, p99 {r['latency_ms_p99']:.2f} ms; "
+            f"through posedot {s['received_per_s']:.0f}/s, lost {s['lost']:.0f} (queue drops {s['queue_dropped']}, rejected {s['rejected']}), "
+            f"p50 {s['latency_ms_p50']:.2f} ms, p99 {s['latency_ms_p99']:.2f} ms; ratio {med['ratio_received_per_s']:.2f}",
+            flush=True,
+        )
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(results, fh, indent=2)
+    return 0
