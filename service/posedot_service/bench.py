@@ -131,6 +131,8 @@ def _run(case: dict, through_service: bool) -> dict:
         "latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else float("nan"),
         "queue_dropped": status["queue"]["dropped"] if status else None,
         "rejected": sum(sum(b["rejected"].values()) for b in status["bodies"].values()) if status else None,
+        "processing_ms_p50": status["processing_latency_ms"].get("p50") if status else None,
+        "processing_ms_p99": status["processing_latency_ms"].get("p99") if status else None,
     }
 
 
@@ -162,7 +164,8 @@ def main(args) -> int:
             f"{name}: offered {s['offered_per_s']:.0f} poses/s ({case['bodies']} bodies at {case['rate']:g} Hz{', frames' if case['frames'] else ''}); "
             f"raw zenoh received {r['received_per_s']:.0f}/s, lost {r['lost']:.0f}, p50 {r['latency_ms_p50']:.2f} ms, p99 {r['latency_ms_p99']:.2f} ms; "
             f"through posedot {s['received_per_s']:.0f}/s, lost {s['lost']:.0f} (queue drops {s['queue_dropped']}, rejected {s['rejected']}), "
-            f"p50 {s['latency_ms_p50']:.2f} ms, p99 {s['latency_ms_p99']:.2f} ms; ratio {med['ratio_received_per_s']:.2f}",
+            f"p50 {s['latency_ms_p50']:.2f} ms, p99 {s['latency_ms_p99']:.2f} ms (in the service: p50 {s['processing_ms_p50']} ms, "
+            f"p99 {s['processing_ms_p99']} ms); ratio {med['ratio_received_per_s']:.2f}",
             flush=True,
         )
     if args.json:

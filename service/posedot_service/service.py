@@ -12,7 +12,7 @@ import math
 import queue
 import threading
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -98,6 +98,7 @@ class Service:
         self._running = threading.Event()
         self._started = time.time()
         self.counters = defaultdict(int)  # dropped_queue, rejected_bodies, malformed, ...
+        self._latency: deque = deque(maxlen=100_000)  # seconds from zenoh callback to estimates put
         template = s.input.key
         self._body_chunk = template.split("/").index("{body}")
         self._input_expr = template.replace("{body}", "*")
@@ -177,16 +178,20 @@ class Service:
                 except queue.Empty:
                     break
             per_body: dict[str, list] = defaultdict(list)
-            for kind, key, payload, encoding, _ in items:
+            arrived: dict[str, list] = defaultdict(list)
+            for kind, key, payload, encoding, queued_at in items:
                 body = key.split("/")[self._body_chunk] if kind == 0 else None
                 try:
                     obj = wire.loads(payload, encoding)
                     if kind == 0:
-                        per_body[body].extend(wire.decode_poses(obj))
+                        poses = wire.decode_poses(obj)
+                        per_body[body].extend(poses)
+                        arrived[body].extend([queued_at] * len(poses))
                     else:
                         t, entries = wire.decode_frame(obj)
                         for name, p, qv, valid in entries:
                             per_body[name].append((t, p, qv, valid))
+                            arrived[name].append(queued_at)
                 except InvalidPose as exc:
                     self.counters["malformed"] += 1
                     self._log.warning(key, exc.reason, str(exc))
@@ -195,6 +200,8 @@ class Service:
             with self._lock:
                 for body, samples in per_body.items():
                     self._process(body, samples)
+                    done = time.monotonic()
+                    self._latency.extend(done - a for a in arrived[body])
 
     def _track(self, body: str) -> _Track | None:
         track = self._tracks.get(body)
@@ -436,6 +443,7 @@ class Service:
                 }
                 for name, tr in self._tracks.items()
             }
+            lat = np.array(self._latency)
         return {
             "instance": s.instance,
             "uptime_s": round(time.time() - self._started, 3),
@@ -451,9 +459,18 @@ class Service:
                 "queue": {"size": s.queue.size, "policy": s.queue.policy},
             },
             "queue": {"depth": self._queue.qsize(), "dropped": self.counters["dropped_queue"]},
+            "processing_latency_ms": _percentiles(lat),
             "counters": dict(self.counters),
             "bodies": bodies,
         }
+
+
+def _percentiles(seconds: np.ndarray) -> dict:
+    """p50/p99/max in ms of the last samples' processing latency (callback to publish)."""
+    if len(seconds) == 0:
+        return {"samples": 0}
+    p50, p99 = np.percentile(seconds, [50, 99]) * 1e3
+    return {"samples": int(len(seconds)), "p50": round(float(p50), 3), "p99": round(float(p99), 3), "max": round(float(seconds.max() * 1e3), 3)}
 
 
 def _warm_up() -> None:

@@ -51,35 +51,6 @@ def to_matrix(q: np.ndarray) -> np.ndarray:
     return r
 
 
-def from_matrix(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w >= 0) of rotation matrices, shape (..., 4)."""
-    r = np.asarray(r, float)
-    # Shepperd's method: pick the largest of the four squared components.
-    t = np.stack(
-        [
-            1 + r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2],
-            1 + r[..., 0, 0] - r[..., 1, 1] - r[..., 2, 2],
-            1 - r[..., 0, 0] + r[..., 1, 1] - r[..., 2, 2],
-            1 - r[..., 0, 0] - r[..., 1, 1] + r[..., 2, 2],
-        ],
-        axis=-1,
-    )
-    k = np.argmax(t, axis=-1)
-    s = np.sqrt(np.take_along_axis(t, k[..., None], -1)[..., 0]) * 2
-    q = np.empty(r.shape[:-2] + (4,))
-    d21, d02, d10 = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
-    s21, s02, s10 = r[..., 2, 1] + r[..., 1, 2], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 0] + r[..., 0, 1]
-    cases = [
-        np.stack([s / 4, d21 / s, d02 / s, d10 / s], -1),
-        np.stack([d21 / s, s / 4, s10 / s, s02 / s], -1),
-        np.stack([d02 / s, s10 / s, s / 4, s21 / s], -1),
-        np.stack([d10 / s, s02 / s, s21 / s, s / 4], -1),
-    ]
-    for i, c in enumerate(cases):
-        np.copyto(q, c, where=(k == i)[..., None])
-    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
-
-
 def from_rotvec(rv: np.ndarray) -> np.ndarray:
     """Unit quaternion of rotation vectors (axis * angle), shape (..., 4)."""
     rv = np.asarray(rv, float)

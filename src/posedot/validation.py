@@ -134,20 +134,3 @@ def problem_message(reason: str, p, q, norm) -> str:
         "zero_quaternion": lambda: "quaternion is zero",
         "non_unit_quaternion": lambda: f"quaternion norm {norm:.6g} is not within {QUAT_NORM_TOLERANCE} of 1",
     }[reason]()
-
-
-def check_sample(t, p, q, quat_order: str = "wxyz"):
-    """Validate one pose; return (key, p (3,), unit q (4,) wxyz) or raise InvalidPose."""
-    if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)):
-        raise InvalidPose("time_type", f"t must be float seconds or integer nanoseconds, got {type(t).__name__}")
-    try:
-        p = np.asarray(p, dtype=np.float64)
-        q = np.asarray(q, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InvalidPose("type", f"p and q must be numeric ({exc})") from None
-    if p.shape != (3,):
-        raise InvalidPose("shape", f"p must hold 3 numbers, got shape {p.shape}")
-    if q.shape != (4,):
-        raise InvalidPose("shape", f"q must hold 4 numbers, got shape {q.shape}")
-    keys, p2, q2, _ = check_arrays(np.asarray([t]), p[None], q[None], quat_order)
-    return keys[0], p2[0], q2[0]
