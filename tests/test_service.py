@@ -204,18 +204,29 @@ def test_max_bodies_and_allow_list(lab):
     assert set(status["bodies"]) == {"one", "two"} and status["counters"]["rejected_bodies"] == 2
 
 
-def test_dropouts_split_the_stream(lab):
+@pytest.mark.parametrize("ns", [False, True])
+def test_dropouts_split_the_stream_and_the_reestimates(lab, ns):
     service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
     time.sleep(0.3)
     t, p, q = _poses(n=100)
+    if ns:
+        t = np.round(t * 1e9).astype(np.int64)
+    key = "t_ns" if ns else "t"
     valid = np.ones(100, dtype=bool)
     valid[40] = False
     for i in range(100):
-        msg = {"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()} if valid[i] else {"t": float(t[i]), "valid": False}
+        ti = t[i].item()
+        msg = {key: ti, "p": p[i].tolist(), "q": q[i].tolist()} if valid[i] else {key: ti, "valid": False}
         client.put("mocap/x/pose", msgpack.packb(msg), encoding=MP)
     wait_for(lambda: len(out.messages("x")) == 99, what="estimates")
     ref = posedot.estimate(t, p, q, window=0.1, mode="causal", valid=valid)
     got = out.messages("x")
-    assert [m["t"] for m in got] == t[valid].tolist()
+    assert [m[key] for m in got] == t[valid].tolist()
     assert [m["n"] for m in got] == ref.n[valid].tolist()
+    # re-estimation from the retained poses splits at the dropout too
+    ok, err = get(client, "posedot/x/estimate?mode=causal")
+    assert not err and [m[key] for _, m in ok] == t[valid].tolist()
+    assert [m["n"] for _, m in ok] == ref.n[valid].tolist()
+    ok, err = get(client, "posedot/x/pose")
+    assert [m["valid"] for _, m in ok] == valid.tolist()

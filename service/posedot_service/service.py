@@ -93,6 +93,7 @@ class Service:
         self._lock = threading.Lock()
         self._tracks: dict[str, _Track] = {}
         self._log = _RateLimitedLog()
+        self._subscribers: list = []
         self._declared: list = []
         self._threads: list[threading.Thread] = []
         self._running = threading.Event()
@@ -115,9 +116,9 @@ class Service:
         ]
         for th in self._threads:
             th.start()
-        self._declared.append(z.declare_subscriber(self._input_expr, self._on_pose))
+        self._subscribers.append(z.declare_subscriber(self._input_expr, self._on_pose))
         if s.input.frame_key:
-            self._declared.append(z.declare_subscriber(s.input.frame_key, self._on_frame))
+            self._subscribers.append(z.declare_subscriber(s.input.frame_key, self._on_frame))
         for what in ("state", "estimate", "pose"):
             self._declared.append(z.declare_queryable(f"{self.prefix}/*/{what}", self._on_query))
         self._declared.append(z.declare_queryable(f"{self.prefix}/@status", self._on_query))
@@ -126,8 +127,9 @@ class Service:
 
     def stop(self) -> None:
         """Stop taking input, drain the queue, emit what is pending, undeclare everything."""
-        for d in self._declared[:2]:  # subscribers first: no new input
+        for d in self._subscribers:  # first: no new input
             d.undeclare()
+        self._subscribers.clear()
         self._running.clear()
         for th in self._threads:
             th.join()
@@ -135,7 +137,7 @@ class Service:
             for track in self._tracks.values():
                 for mode, est in track.estimators.items():
                     self._publish(track, mode, est.flush())
-        for d in self._declared[2:]:
+        for d in self._declared:
             d.undeclare()
         for track in self._tracks.values():
             track.publisher.undeclare()
@@ -253,9 +255,12 @@ class Service:
             if sample is not None:  # tracking lost: a gap
                 for mode, est in track.estimators.items():
                     self._publish(track, mode, est.gap())
-                if track.poses is not None and track.last_t is not None and sample[0] > track.last_t:
-                    track.poses.append(np.array([_key_to_s(sample[0])]), np.full((1, _POSE_WIDTH), np.nan))
-                    track.last_t = sample[0]
+                t = sample[0]
+                same_type = isinstance(t, int) == bool(track.ns)
+                if track.poses is not None and same_type and t > track.last_t:
+                    # kept as a dropout row, so that re-estimation splits here too
+                    track.poses.append(np.array([t]), np.full((1, _POSE_WIDTH), np.nan))
+                    track.last_t = t
         now = time.monotonic()
         if now - track.rate_t0 >= 1.0:
             track.rate_hz = (track.received - track.rate_count) / (now - track.rate_t0)

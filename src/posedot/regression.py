@@ -267,7 +267,6 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
     om = np.empty(3)
     al = np.empty(3)
     a_reg = np.empty(3)
-    # reciprocals once: divisions would dominate the per-window cost
     ih = 1.0 / h
     ih2 = ih * ih
     for r in range(k_n):
