@@ -230,3 +230,38 @@ def test_dropouts_split_the_stream_and_the_reestimates(lab, ns):
     assert [m["n"] for _, m in ok] == ref.n[valid].tolist()
     ok, err = get(client, "posedot/x/pose")
     assert [m["valid"] for _, m in ok] == valid.tolist()
+
+
+def test_full_queue_drops_and_counts_then_recovers(lab):
+    # a queue of 5 and a stalled worker: the burst overflows, is counted, and the service goes on
+    service, client = lab({"QUEUE__SIZE": "5", "ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=60)
+    with service._lock:  # the worker blocks on the lock as soon as it has a batch
+        for i in range(50):
+            client.put("mocap/burst/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
+        time.sleep(1.0)
+    (_, status), = get(client, "posedot/@status")[0]
+    dropped = status["queue"]["dropped"]
+    assert dropped > 0
+    wait_for(lambda: len(out.messages("burst")) == 50 - dropped, what="what the queue held")
+    for i in range(50, 60):  # at a pace the worker keeps up with: nothing more is dropped
+        client.put("mocap/burst/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
+        time.sleep(0.05)
+    wait_for(lambda: len(out.messages("burst")) == 60 - dropped, what=f"estimates after the burst (dropped {dropped})")
+    (_, status), = get(client, "posedot/@status")[0]
+    assert status["queue"]["dropped"] == dropped and status["bodies"]["burst"]["published"] == 60 - dropped
+
+
+def test_block_policy_pushes_back_instead_of_dropping(lab):
+    service, client = lab({"QUEUE__SIZE": "5", "QUEUE__POLICY": "block", "QUEUE__BLOCK_TIMEOUT": "5", "ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=200)
+    for i in range(200):
+        client.put("mocap/steady/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
+    wait_for(lambda: len(out.messages("steady")) == 200, what="every estimate")
+    (_, status), = get(client, "posedot/@status")[0]
+    assert status["queue"]["dropped"] == 0
+    assert status["processing_latency_ms"]["samples"] == 200
