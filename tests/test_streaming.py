@@ -131,7 +131,7 @@ def test_rejected_samples_change_nothing(mode):
             bt, bp, bq, reason = BAD[rng.integers(len(BAD))]
             bt = {"DUP": t[i - 1], "BACK": t[i - 1] - 0.5, "NEXT": t[i], "STAMP": "12:00"}.get(bt, bt) if isinstance(bt, str) or bt is None else bt
             up = s.push(bt, bp, bq)
-            assert len(up.rejected) == 1 and len(up.estimates) == 0
+            assert len(up.rejected) == 1 and len(up.estimates) == 0 and not up.accepted.any()
             assert up.rejected[0].reason == reason, (up.rejected[0], reason)
             assert str(up.rejected[0]).startswith("sample ")
             reasons.append(reason)

@@ -270,18 +270,16 @@ class Service:
         ts = [s[0] for s in run]
         ps = [s[1] for s in run]
         qs = [s[2] for s in run]
-        accepted = None
+        accepted: list[int] = []
         for k, (mode, est) in enumerate(track.estimators.items()):
-            base = est._count
             up = est.push_many(ts, ps, qs)
             if k == 0:  # every estimator sees the same samples: count once
-                bad = {r.index - base for r in up.rejected}
                 for r in up.rejected:
                     track.rejected[r.reason] += 1
-                    self._log.warning(f"{self.settings.input.key.replace('{body}', track.name)}", r.reason, str(r))
-                accepted = [i for i in range(len(run)) if i not in bad]
+                    self._log.warning(self.settings.input.key.replace("{body}", track.name), r.reason, str(r))
+                accepted = np.flatnonzero(up.accepted).tolist()
                 if track.ns is None and accepted:
-                    track.ns = est._ns
+                    track.ns = isinstance(ts[accepted[0]], int)
             self._publish(track, mode, up.estimates)
         if not accepted:
             return

@@ -33,6 +33,7 @@ class StreamUpdate:
 
     estimates: Estimates
     rejected: list[Rejection] = field(default_factory=list)
+    accepted: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # per pushed pose
 
 
 class StreamingEstimator:
@@ -122,12 +123,14 @@ class StreamingEstimator:
         rejected: list[Rejection] = []
         index, keys, P, Q = self._structure(t, p, q, base, rejected)
         emitted: list[tuple] = []
+        taken = np.zeros(n, dtype=bool)
         if len(index):
             accepted, unit_q = self._check_values(index, keys, P, Q, base, t, rejected)
+            taken[index[accepted]] = True
             if accepted.any():
                 self._ingest(keys[accepted], P[accepted], unit_q[accepted], emitted)
         rejected.sort(key=lambda r: r.index)
-        return StreamUpdate(self._finish(emitted), rejected)
+        return StreamUpdate(self._finish(emitted), rejected, taken)
 
     def gap(self) -> Estimates:
         """Tracking was lost: no window will span this point. Returns the estimates it completes."""
