@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -109,11 +110,11 @@ def cmd_serve(args) -> int:
     return serve(args.config, args.zenoh_config, args.listen, args.connect)
 
 
-def cmd_simulate(args) -> int:
+def _client_session(args, command: str):
+    """A zenoh session for the client commands: --zenoh-config, or a peer on --connect/--listen."""
     import json
 
     import zenoh
-    from posedot_service.simulator import simulate
 
     conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
     if not args.zenoh_config:
@@ -124,15 +125,73 @@ def cmd_simulate(args) -> int:
     if args.listen:
         conf.insert_json5("listen/endpoints", json.dumps(args.listen))
     session = zenoh.open(conf)
-    if args.wait:
+    if getattr(args, "wait", 0):
         deadline = time.monotonic() + args.wait
         while not [r for r in session.liveliness().get("posedot/@alive/*") if r.ok]:
             if time.monotonic() > deadline:
-                print(f"posedot simulate: no posedot service answered within {args.wait:g} s", file=sys.stderr)
                 session.close()
-                return 1
+                raise SystemExit(f"posedot {command}: no posedot service answered within {args.wait:g} s")
             time.sleep(0.2)
-    time.sleep(0.5)  # let the session reach its peers before the first put
+    time.sleep(0.5)  # let the session reach its peers before the first put or get
+    return session
+
+
+def cmd_replay(args) -> int:
+    from posedot_service.tools import replay
+
+    from .csvio import CsvError
+
+    body = args.body or Path(args.input).stem
+    try:
+        session = _client_session(args, "replay")
+    except SystemExit as exc:
+        print(exc, file=sys.stderr)
+        return 1
+    try:
+        sent = replay(session, args.input, body, key=args.key, speed=args.speed, loop=args.loop, format=args.format)
+    except (CsvError, ValueError) as exc:
+        print(f"posedot replay: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        session.close()
+    print(f"posedot replay: sent {sent} poses of {body} on {args.key.replace('{body}', body)}", file=sys.stderr)
+    return 0
+
+
+def cmd_query(args) -> int:
+    from posedot_service.tools import query, write_messages
+
+    try:
+        session = _client_session(args, "query")
+    except SystemExit as exc:
+        print(exc, file=sys.stderr)
+        return 1
+    try:
+        selector, msgs, errors = query(
+            session, args.body, prefix=args.prefix, last=args.last, start=args.start, end=args.end,
+            window=args.window, mode=args.mode, limit=args.limit,
+        )
+    finally:
+        session.close()
+    for e in errors:
+        print(f"posedot query: {selector}: {e}", file=sys.stderr)
+    if errors and not msgs:
+        return 2
+    if not msgs:
+        print(f"posedot query: {selector}: no estimates (is the body right, and the range inside the history?)", file=sys.stderr)
+        return 1
+    write_messages(msgs, args.format)
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from posedot_service.simulator import simulate
+
+    try:
+        session = _client_session(args, "simulate")
+    except SystemExit as exc:
+        print(exc, file=sys.stderr)
+        return 1
     try:
         sent = simulate(
             session,
@@ -164,6 +223,13 @@ def cmd_bench(args) -> int:
     from . import bench
 
     return bench.main(args)
+
+
+def _client_args(p) -> None:
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT")
+    p.add_argument("--zenoh-config", help="zenoh's own JSON5 configuration")
+    p.add_argument("--wait", type=float, default=0.0, metavar="S", help="first wait up to S seconds for a posedot service to be alive")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -213,11 +279,32 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--no-truth", action="store_true", help="do not publish sim/<body>/truth")
     sm.add_argument("--seed", type=int, default=0)
     sm.add_argument("--echo", action="store_true", help="print, once a second, the estimates received against the truth")
-    sm.add_argument("--wait", type=float, default=0.0, metavar="S", help="first wait up to S seconds for a posedot service to be alive")
-    sm.add_argument("--connect", action="append", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
-    sm.add_argument("--listen", action="append", metavar="ENDPOINT")
-    sm.add_argument("--zenoh-config", help="zenoh's own JSON5 configuration")
+    _client_args(sm)
     sm.set_defaults(func=cmd_simulate)
+
+    rp = sub.add_parser("replay", help="publish a recording to the live service, at its own pace or faster")
+    rp.add_argument("input", help="recording: posedot CSV, TUM or EuRoC")
+    rp.add_argument("--body", help="body name (default: the file's name)")
+    rp.add_argument("--speed", type=float, default=1.0, help="pace factor; 0 sends as fast as possible (default 1)")
+    rp.add_argument("--loop", action="store_true", help="start over at the end, timestamps shifted to keep increasing")
+    rp.add_argument("--format", choices=("csv", "tum", "euroc"))
+    rp.add_argument("--key", default="mocap/{body}/pose")
+    _client_args(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    qy = sub.add_parser("query", help="ask a running service for a body's history, or re-estimate it")
+    qy.add_argument("body")
+    span = qy.add_mutually_exclusive_group()
+    span.add_argument("--last", metavar="DURATION", help="e.g. 10s, 500ms, 2m (Unix-epoch streams)")
+    span.add_argument("--from", dest="start", metavar="TIME", help="seconds in the stream's time base, RFC3339 or now(-10s)")
+    qy.add_argument("--to", dest="end", metavar="TIME")
+    qy.add_argument("--window", type=_positive, help="re-estimate the range with this window (s)")
+    qy.add_argument("--mode", choices=("centered", "causal"))
+    qy.add_argument("--limit", type=int)
+    qy.add_argument("--format", choices=("csv", "json"), default="csv")
+    qy.add_argument("--prefix", default="posedot")
+    _client_args(qy)
+    qy.set_defaults(func=cmd_query)
 
     b = sub.add_parser("bench", help="run a benchmark and print its figures")
     b.add_argument("suite", choices=("core", "service"), help="what to measure: the numerical core, or the service end to end")
@@ -230,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "simulate" and not args.connect and not args.listen and not args.zenoh_config:
+    if args.command in ("simulate", "replay", "query") and not args.connect and not args.listen and not args.zenoh_config:
         args.connect = ["tcp/127.0.0.1:7447"]
     return args.func(args)
 

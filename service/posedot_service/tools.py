@@ -1,0 +1,125 @@
+"""`posedot replay` and `posedot query`: a recording into the live service, history out of it."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+import time
+
+import numpy as np
+import zenoh
+
+from posedot import wire
+from posedot.csvio import output_columns, read_poses
+
+_MSGPACK = zenoh.Encoding(wire.MSGPACK)
+
+
+def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pose", speed: float = 1.0, loop: bool = False, format=None) -> int:
+    """Publish a recording per the input contract at its own pace times speed (0: as fast as possible).
+
+    With loop, each pass is shifted by the recording's span plus one period, so
+    that timestamps keep increasing. Returns the number of poses sent.
+    """
+    tab = read_poses(path, format=format, on_error="skip")
+    keep = np.flatnonzero(~tab.skipped)
+    if len(keep) == 0:
+        return 0
+    t = tab.t[keep]
+    ns = tab.time_column == "t_ns"
+    secs = t.astype(np.float64) * (1e-9 if ns else 1.0)
+    period = float(np.median(np.diff(secs))) if len(secs) > 1 else 0.0
+    shift_s = secs[-1] - secs[0] + period
+    pub = session.declare_publisher(key.replace("{body}", body), encoding=_MSGPACK, congestion_control=zenoh.CongestionControl.BLOCK)
+    tkey = "t_ns" if ns else "t"
+    present = tab.present[keep]
+    p, q = tab.p[keep].tolist(), tab.q[keep].tolist()
+    sent = 0
+    passes = 0
+    try:
+        while True:
+            offset = passes * shift_s
+            wall0 = time.monotonic()
+            for i in range(len(t)):
+                if speed > 0:
+                    delay = wall0 + (secs[i] - secs[0]) / speed - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                ti = int(t[i]) + int(round(offset * 1e9)) if ns else float(t[i]) + offset
+                msg = {tkey: ti, "p": p[i], "q": q[i]} if present[i] else {tkey: ti, "valid": False}
+                pub.put(wire.dumps(msg))
+                sent += 1
+            passes += 1
+            if not loop:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        pub.undeclare()
+    return sent
+
+
+def _bound(text: str) -> str:
+    return text.strip()
+
+
+def query(session: zenoh.Session, body: str, prefix: str = "posedot", last=None, start=None, end=None, window=None, mode=None, limit=None):
+    """Ask a running service for a body's estimates: ([state messages sorted by time], [errors])."""
+    params = []
+    if last is not None:
+        params.append(f"_time=[now(-{last})..]")
+    elif start is not None or end is not None:
+        params.append(f"_time=[{_bound(start) if start else ''}..{_bound(end) if end else ''}]")
+    if window is not None:
+        params.append(f"window={window:g}")
+    if mode is not None:
+        params.append(f"mode={mode}")
+    if limit is not None:
+        params.append(f"limit={limit}")
+    what = "estimate" if window is not None else "state"
+    selector = f"{prefix}/{body}/{what}" + ("?" + ";".join(params) if params else "")
+    ok, err = [], []
+    for r in session.get(selector, consolidation=zenoh.ConsolidationMode.NONE, timeout=30.0):
+        if r.ok is not None:
+            ok.append(wire.loads(r.ok.payload.to_bytes(), str(r.ok.encoding)))
+        else:
+            err.append(r.err.payload.to_string())
+    ok.sort(key=lambda m: m.get("t", m.get("t_ns")))
+    return selector, ok, err
+
+
+def write_messages(messages: list[dict], fmt: str, out=sys.stdout) -> None:
+    """State messages as CSV (the columns of `posedot estimate`) or JSON lines (NaN as null)."""
+    if fmt == "json":
+        for m in messages:
+            out.write(json.dumps(_json_safe(m), allow_nan=False) + "\n")
+        return
+    if not messages:
+        return
+    tcol = "t_ns" if "t_ns" in messages[0] else "t"
+    with_imu = "imu" in messages[0]
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(["body", *output_columns(tcol, with_imu)])
+    for m in messages:
+        row = [m["body"], m[tcol], int(m["valid"]), m["n"]]
+        for name in ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha"):
+            row += [_num(x) for x in m[name]]
+        if with_imu:
+            row += [_num(x) for x in m["imu"]["accel"]] + [_num(x) for x in m["imu"]["gyro"]]
+        w.writerow(row)
+
+
+def _num(x) -> str:
+    return "nan" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.10g}"
+
+
+def _json_safe(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, list):
+        return [_json_safe(x) for x in obj]
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    return obj

@@ -1,0 +1,97 @@
+"""posedot replay and posedot query against a live service, on a real recording."""
+
+import csv
+import io
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+import posedot
+from posedot.compare import compare_gyro, interior
+from posedot.csvio import read_pose_csv
+from posedot_service import Service, load_settings
+from zenoh_helpers import Collector, config, endpoint, free_port, wait_for
+
+DATA = Path(__file__).parent / "data"
+
+
+def cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "posedot", *map(str, args)], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture
+def live():
+    port = free_port()
+    env = {"POSEDOT_INSTANCE": f"tools{port}", "POSEDOT_IMU__BROAD__LEVER_ARM": "[0, 0, 0]", "POSEDOT_HISTORY__QUERY_CAP": "100000"}
+    server = zenoh.open(config(listen=endpoint(port)))
+    service = Service(load_settings(env=env), server)
+    service.start()
+    client = zenoh.open(config(connect=endpoint(port)))
+    time.sleep(0.3)
+    yield service, client, endpoint(port)
+    if service._running.is_set():
+        service.stop()
+    client.close()
+    server.close()
+
+
+def test_replay_broad_through_the_live_service_and_check_the_virtual_gyroscope(live):
+    service, client, ep = live
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    proc = cli("replay", DATA / "broad_15_excerpt.csv", "--body", "broad", "--speed", "0", "--connect", ep)
+    assert proc.returncode == 0 and "sent 6286 poses" in proc.stderr, proc.stderr
+    tab = read_pose_csv(DATA / "broad_15_excerpt.csv", extra_columns=("gx", "gy", "gz"))
+    n_valid = int(tab.present.sum())
+    wait_for(lambda: len(out.messages("broad")) >= n_valid - 20, timeout=60, what="the replayed estimates")
+    service.stop()  # the last centred estimates come with the flush
+    wait_for(lambda: len(out.messages("broad")) == n_valid, what="every estimate")
+    msgs = out.messages("broad")
+    assert [m["t"] for m in msgs] == tab.t[tab.present].tolist()
+    # the virtual gyroscope (IMU frame = body frame here) against the real one
+    est = posedot.estimate(tab.t, np.nan_to_num(tab.p), np.where(tab.present[:, None], tab.q, [1, 0, 0, 0]), valid=tab.present)
+    live_gyro = np.full((len(tab.t), 3), np.nan)
+    live_gyro[tab.present] = [m["imu"]["gyro"] for m in msgs]
+    np.testing.assert_allclose(live_gyro[est.valid], est.omega[est.valid], rtol=0, atol=1e-9 * np.abs(est.omega[est.valid]).max())
+    real = np.stack([tab.extra[c] for c in ("gx", "gy", "gz")], axis=1)
+    live_est = est.take(slice(None))
+    live_est.omega = live_gyro
+    rms = compare_gyro(live_est, real, interior(est)).rms
+    assert rms == pytest.approx(compare_gyro(est, real).rms, rel=1e-9)
+    assert rms < 0.37  # 0.359 rad/s at the default 0.1 s window on this excerpt (README)
+
+
+def test_query_history_and_reestimate_as_csv_and_json(live):
+    service, client, ep = live
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    assert cli("replay", DATA / "broad_07_excerpt.csv", "--body", "rot", "--speed", "0", "--connect", ep).returncode == 0
+    tab = read_pose_csv(DATA / "broad_07_excerpt.csv")
+    wait_for(lambda: len(out.messages("rot")) >= len(tab.t) - 20, timeout=60, what="estimates")
+    lo, hi = float(tab.t[1000]), float(tab.t[1999])
+    proc = cli("query", "rot", "--from", repr(lo), "--to", repr(hi), "--connect", ep)
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.reader(io.StringIO(proc.stdout)))
+    header, rows = rows[0], rows[1:]
+    assert header[:4] == ["body", "t", "valid", "n"] and len(rows) == 1000
+    assert [float(r[1]) for r in rows] == tab.t[1000:2000].tolist()
+    sent = {m["t"]: m for m in out.messages("rot")}
+    col = header.index("omega_x")
+    np.testing.assert_allclose([float(r[col]) for r in rows], [sent[t]["omega"][0] for t in tab.t[1000:2000]], rtol=1e-9)
+    # re-estimated with another window, as JSON lines
+    proc = cli("query", "rot", "--from", repr(lo), "--to", repr(hi), "--window", "0.02", "--format", "json", "--connect", ep)
+    assert proc.returncode == 0, proc.stderr
+    msgs = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert len(msgs) == 1000 and all(m["window"] == 0.02 for m in msgs)
+    ref = posedot.estimate(tab.t, tab.p, tab.q, window=0.02)
+    got = np.array([m["omega"] for m in msgs], dtype=float)
+    np.testing.assert_allclose(got, ref.omega[1000:2000], rtol=0, atol=1e-9 * np.abs(ref.omega).max())
+    # a body the service does not know
+    proc = cli("query", "nobody", "--connect", ep)
+    assert proc.returncode == 1 and "no estimates" in proc.stderr
