@@ -201,7 +201,7 @@ def test_max_bodies_and_allow_list(lab):
     time.sleep(0.2)
     assert not out.messages("three") and not out.messages("four")
     (_, status), = get(client, "posedot/@status")[0]
-    assert set(status["bodies"]) == {"one", "two"} and status["counters"]["rejected_bodies"] == 2
+    assert set(status["bodies"]) == {"one", "two"} and status["counters"]["rejected_body_samples"] == 40
 
 
 @pytest.mark.parametrize("ns", [False, True])

@@ -21,6 +21,8 @@ import zenoh
 import posedot
 from posedot import wire
 from posedot.errors import InvalidPose
+from posedot.multistream import REASONS, MultiStreamingEstimator
+from posedot.validation import problem_message
 from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
 
 from .config import Settings
@@ -32,6 +34,8 @@ _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 _JSON = zenoh.Encoding.APPLICATION_JSON
 _EST_WIDTH = N_OUT + 1 + 7  # solved row, n, p, q
 _POSE_WIDTH = 8  # p, q, present
+_NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
+_NO_Q = [1.0, 0.0, 0.0, 0.0]
 
 
 class _RateLimitedLog:
@@ -44,6 +48,9 @@ class _RateLimitedLog:
 
     def warning(self, key: str, reason: str, message: str) -> None:
         now = time.monotonic()
+        if len(self._last) > 4096:  # many distinct keys (a sprayer): forget, rather than grow
+            self._last.clear()
+            self._held.clear()
         k = (key, reason)
         if now - self._last.get(k, -math.inf) >= self.interval:
             held = self._held.pop(k, 0)
@@ -64,12 +71,13 @@ class _Track:
     """Everything the service holds for one body."""
 
     name: str
-    estimators: dict
+    slot: int  # its row in the engines' state
     imu: posedot.VirtualImu | None
     publisher: object
+    tail: bytes  # the msgpack "body" entry that ends each of its state messages
+    ns: bool | None = None  # time type, fixed by its first pose
     poses: History | None = None
     estimates: dict = field(default_factory=dict)  # mode -> History
-    ns: bool | None = None
     received: int = 0
     published: int = 0
     rejected: dict = field(default_factory=lambda: defaultdict(int))
@@ -77,7 +85,6 @@ class _Track:
     rate_t0: float = field(default_factory=time.monotonic)
     rate_count: int = 0
     rate_hz: float = 0.0
-    latest: dict = field(default_factory=dict)  # mode -> (key, seconds, row)
 
 
 class Service:
@@ -92,13 +99,18 @@ class Service:
         self._queries: queue.Queue = queue.Queue(maxsize=1024)
         self._lock = threading.Lock()
         self._tracks: dict[str, _Track] = {}
+        self._by_slot: list[_Track] = []
+        self._engines: dict = {}  # (mode, ns) -> MultiStreamingEstimator over every body's slot
+        self._pose_chunks: list = []  # accepted poses not yet folded into the bodies' histories
+        self._est_chunks: dict = {}  # mode -> estimates not yet folded
+        self._folded = time.monotonic()
         self._log = _RateLimitedLog()
         self._subscribers: list = []
         self._declared: list = []
         self._threads: list[threading.Thread] = []
         self._running = threading.Event()
         self._started = time.time()
-        self.counters = defaultdict(int)  # dropped_queue, rejected_bodies, malformed, ...
+        self.counters = defaultdict(int)  # dropped_queue, rejected_body_samples, malformed, ...
         self._latency: deque = deque(maxlen=100_000)  # seconds from zenoh callback to estimates put
         template = s.input.key
         self._body_chunk = template.split("/").index("{body}")
@@ -134,9 +146,10 @@ class Service:
         for th in self._threads:
             th.join()
         with self._lock:
-            for track in self._tracks.values():
-                for mode, est in track.estimators.items():
-                    self._publish(track, mode, est.flush())
+            for (mode, _), engine in self._engines.items():
+                slots, est, _ = engine.flush()
+                self._publish(mode, slots, est)
+            self._fold_history()
         for d in self._declared:
             d.undeclare()
         for track in self._tracks.values():
@@ -179,144 +192,189 @@ class Service:
                     items.append(q.get_nowait())
                 except queue.Empty:
                     break
-            per_body: dict[str, list] = defaultdict(list)
-            arrived: dict[str, list] = defaultdict(list)
-            for kind, key, payload, encoding, queued_at in items:
-                body = key.split("/")[self._body_chunk] if kind == 0 else None
-                try:
-                    obj = wire.loads(payload, encoding)
-                    if kind == 0:
-                        poses = wire.decode_poses(obj)
-                        per_body[body].extend(poses)
-                        arrived[body].extend([queued_at] * len(poses))
-                    else:
-                        t, entries = wire.decode_frame(obj)
-                        for name, p, qv, valid in entries:
-                            per_body[name].append((t, p, qv, valid))
-                            arrived[name].append(queued_at)
-                except InvalidPose as exc:
-                    self.counters["malformed"] += 1
-                    self._log.warning(key, exc.reason, str(exc))
-                    if body is not None:  # counted on the body, in order
-                        per_body[body].append(_Malformed(exc.reason))
             with self._lock:
-                for body, samples in per_body.items():
-                    self._process(body, samples)
-                    done = time.monotonic()
-                    self._latency.extend(done - a for a in arrived[body])
+                self._cycle(items)
+                if time.monotonic() - self._folded > 0.05:  # small, frequent folds: no latency spikes
+                    self._fold_history()
+            done = time.monotonic()
+            self._latency.extend(done - item[4] for item in items)
 
     def _track(self, body: str) -> _Track | None:
         track = self._tracks.get(body)
         if track is not None:
             return track
         if self._allow and body not in self._allow:
-            self.counters["ignored_bodies"] += 1
-            return None
-        if len(self._tracks) >= self.settings.history.max_bodies:
-            self.counters["rejected_bodies"] += 1
-            self._log.warning(body, "max_bodies", f"new body {body!r} rejected: max_bodies={self.settings.history.max_bodies} reached")
+            self.counters["ignored_body_samples"] += 1
             return None
         s = self.settings
-        est = {
-            m: posedot.StreamingEstimator(
-                window=s.estimator.window,
-                mode=m,
-                quat_order=s.input.quat_order,
-                max_gap=s.estimator.max_gap,
-                min_samples=s.estimator.min_samples,
-            )
-            for m in s.estimator.modes
-        }
+        if len(self._tracks) >= s.history.max_bodies:
+            # counted per sample, logged per reason only: random keys must not grow any state
+            self.counters["rejected_body_samples"] += 1
+            self._log.warning("bodies", "max_bodies", f"new body {body!r} rejected: max_bodies={s.history.max_bodies} reached")
+            return None
         imu_cfg = s.imu.get(body, s.imu.get("*"))
         imu = posedot.VirtualImu(imu_cfg.lever_arm, imu_cfg.orientation, imu_cfg.gravity) if imu_cfg else None
         cc = zenoh.CongestionControl.BLOCK if s.output.congestion_control == "block" else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(f"{self.prefix}/{body}/state", encoding=_MSGPACK, congestion_control=cc)
-        track = _Track(body, est, imu, pub)
+        track = _Track(body, len(self._tracks), imu, pub, wire.body_entry(body))
         self._tracks[body] = track
+        self._by_slot.append(track)
         log.info("new body %s", body)
         return track
 
-    def _process(self, body: str, samples: list) -> None:
-        track = self._track(body)
-        if track is None:
-            return
-        track.received += len(samples)
-        run: list = []
-        for sample in samples + [None]:
-            if isinstance(sample, _Malformed):
-                track.rejected[sample.reason] += 1
+    def _cycle(self, items: list) -> None:
+        """Decode a batch of input samples and estimate all of them, whatever their bodies."""
+        cols = {False: ([], [], [], [], []), True: ([], [], [], [], [])}  # slot, t, p, q, valid per time type
+        for kind, key, payload, encoding, _ in items:
+            body = key.split("/")[self._body_chunk] if kind == 0 else None
+            try:
+                obj = wire.loads(payload, encoding)
+                if kind == 0:
+                    entries = [(body, t, p, qv, valid) for t, p, qv, valid in wire.decode_poses(obj)]
+                else:
+                    t, found = wire.decode_frame(obj)
+                    entries = [(name, t, p, qv, valid) for name, p, qv, valid in found]
+            except InvalidPose as exc:
+                self.counters["malformed"] += 1
+                self._log.warning(key, exc.reason, str(exc))
+                track = self._track(body) if body is not None else None
+                if track is not None:  # counted on the body
+                    track.received += 1
+                    track.rejected[exc.reason] += 1
                 continue
-            if sample is not None and sample[3]:
-                run.append(sample)
-                continue
-            if run:
-                self._push_run(track, run)
-                run = []
-            if sample is not None:  # tracking lost: a gap
-                for mode, est in track.estimators.items():
-                    self._publish(track, mode, est.gap())
-                t = sample[0]
-                same_type = isinstance(t, int) == bool(track.ns)
-                if track.poses is not None and same_type and t > track.last_t:
-                    # kept as a dropout row, so that re-estimation splits here too
-                    track.poses.append(np.array([t]), np.full((1, _POSE_WIDTH), np.nan))
-                    track.last_t = t
+            for name, t, p, qv, valid in entries:
+                track = self._track(name)
+                if track is None:
+                    continue
+                track.received += 1
+                ns = isinstance(t, int)
+                if track.ns is None:
+                    track.ns = ns
+                elif track.ns != ns:
+                    track.rejected["time_type"] += 1
+                    unit = "integer nanoseconds (t_ns)" if track.ns else "float seconds (t)"
+                    self._log.warning(name, "time_type", f"timestamp {t!r} is not in {unit}, like the body's first pose")
+                    continue
+                c = cols[ns]
+                c[0].append(track.slot)
+                c[1].append(t)
+                c[2].append(p if valid else _NO_P)
+                c[3].append(qv if valid else _NO_Q)
+                c[4].append(valid)
+        for ns, c in cols.items():
+            if c[0]:
+                self._estimate(ns, c)
         now = time.monotonic()
-        if now - track.rate_t0 >= 1.0:
-            track.rate_hz = (track.received - track.rate_count) / (now - track.rate_t0)
-            track.rate_t0, track.rate_count = now, track.received
+        for track in self._tracks.values():
+            if now - track.rate_t0 >= 1.0:
+                track.rate_hz = (track.received - track.rate_count) / (now - track.rate_t0)
+                track.rate_t0, track.rate_count = now, track.received
 
-    def _push_run(self, track: _Track, run: list) -> None:
-        ts = [s[0] for s in run]
-        ps = [s[1] for s in run]
-        qs = [s[2] for s in run]
-        accepted: list[int] = []
-        for k, (mode, est) in enumerate(track.estimators.items()):
-            up = est.push_many(ts, ps, qs)
-            if k == 0:  # every estimator sees the same samples: count once
-                for r in up.rejected:
-                    track.rejected[r.reason] += 1
-                    self._log.warning(self.settings.input.key.replace("{body}", track.name), r.reason, str(r))
-                accepted = np.flatnonzero(up.accepted).tolist()
-                if track.ns is None and accepted:
-                    track.ns = isinstance(ts[accepted[0]], int)
-            self._publish(track, mode, up.estimates)
-        if not accepted:
-            return
-        if track.poses is None:
-            s = self.settings.history
-            track.poses = History(_POSE_WIDTH, s.duration, s.max_samples, ns=track.ns)
-        rows = np.empty((len(accepted), _POSE_WIDTH))
-        rows[:, :3] = [ps[i] for i in accepted]
-        qa = np.asarray([qs[i] for i in accepted], dtype=float)
+    def _engine(self, mode: str, ns: bool) -> MultiStreamingEstimator:
+        engine = self._engines.get((mode, ns))
+        if engine is None:
+            e = self.settings.estimator
+            engine = self._engines[(mode, ns)] = MultiStreamingEstimator(
+                self.settings.history.max_bodies, window=e.window, mode=mode, ns=ns,
+                quat_order=self.settings.input.quat_order, max_gap=e.max_gap, min_samples=e.min_samples,
+            )
+        return engine
+
+    def _estimate(self, ns: bool, cols) -> None:
+        slots = np.array(cols[0], dtype=np.int64)
+        t = np.array(cols[1], dtype=np.int64 if ns else np.float64)
+        P = np.array(cols[2], dtype=np.float64).reshape(-1, 3)
+        Q = np.array(cols[3], dtype=np.float64).reshape(-1, 4)
+        valid = np.array(cols[4], dtype=bool)
+        for k, mode in enumerate(self.settings.estimator.modes):
+            out_slots, est, codes = self._engine(mode, ns).push(slots, t, P, Q, valid)
+            if k == 0:  # every mode sees the same samples: count and keep them once
+                self._account(slots, t, P, Q, valid, codes)
+            self._publish(mode, out_slots, est)
+
+    def _account(self, slots, t, P, Q, valid, codes) -> None:
+        """Rejections per body and reason; the accepted poses (and dropouts) into the raw history."""
         if self.settings.input.quat_order == "xyzw":
-            qa = qa[:, [3, 0, 1, 2]]
-        rows[:, 3:7] = qa / np.linalg.norm(qa, axis=1, keepdims=True)
-        rows[:, 7] = 1.0
-        track.poses.append(np.array([ts[i] for i in accepted]), rows)
-        track.last_t = ts[accepted[-1]]
+            Q = Q[:, [3, 0, 1, 2]]
+        norm = np.linalg.norm(Q, axis=1)
+        by_slot = self._by_slot
+        for i in np.flatnonzero(codes):
+            track = by_slot[slots[i]]
+            reason = REASONS[codes[i]]
+            track.rejected[reason] += 1
+            if reason == "non_increasing_time":
+                msg = f"timestamp {t[i]} does not increase on the previous pose"
+            elif reason == "nonfinite_time":
+                msg = f"timestamp {t[i]} is not finite"
+            else:
+                msg = problem_message(reason, P[i], Q[i], norm[i])
+            self._log.warning(self.settings.input.key.replace("{body}", track.name), reason, f"t={t[i]}: {msg}")
+        keep = codes == 0
+        rows = np.full((int(keep.sum()), _POSE_WIDTH), np.nan)
+        good = valid[keep]
+        rows[good, :3] = P[keep][good]
+        rows[good, 3:7] = (Q[keep] / np.where(norm[keep] > 0, norm[keep], 1.0)[:, None])[good]
+        rows[good, 7] = 1.0
+        self._pose_chunks.append((slots[keep], t[keep], rows))
 
-    def _publish(self, track: _Track, mode: str, est: posedot.Estimates) -> None:
+    def _publish(self, mode: str, slots: np.ndarray, est: posedot.Estimates) -> None:
         m = len(est)
         if m == 0:
             return
-        imu = track.imu.measure(est) if track.imu is not None else None
-        put, stamp = track.publisher.put, self.session.new_timestamp
-        for payload in wire.pack_states(track.name, est, imu):
-            put(payload, timestamp=stamp())
-        track.published += m
-        hist = track.estimates.get(mode)
-        if hist is None:
-            s = self.settings.history
-            hist = track.estimates[mode] = History(_EST_WIDTH, s.duration, s.max_samples, ns=track.ns)
-        rows = np.empty((m, _EST_WIDTH))
-        for j, name in enumerate(OUTPUTS):
-            rows[:, 3 * j : 3 * j + 3] = getattr(est, name)
-        rows[:, OUT_VALID] = est.valid
-        rows[:, N_OUT] = est.n
-        rows[:, N_OUT + 1 : N_OUT + 4] = est.p
-        rows[:, N_OUT + 4 :] = est.q
-        hist.append(est.t, rows)
+        by_slot = self._by_slot
+        tracks = [by_slot[b] for b in slots.tolist()]
+        with_imu = np.array([tr.imu is not None for tr in tracks])
+        payloads: list = [None] * m
+        plain = np.flatnonzero(~with_imu)
+        if len(plain):
+            sub = est.take(plain)
+            for i, payload in zip(plain.tolist(), wire.pack_states_many(sub, [tracks[i].tail for i in plain.tolist()])):
+                payloads[i] = payload
+        for slot in np.unique(slots[with_imu]).tolist():
+            idx = np.flatnonzero(slots == slot)
+            sub = est.take(idx)
+            track = by_slot[slot]
+            for i, payload in zip(idx.tolist(), wire.pack_states_many(sub, [track.tail] * len(idx), track.imu.measure(sub))):
+                payloads[i] = payload
+        stamp = self.session.new_timestamp
+        for track, payload in zip(tracks, payloads):
+            track.publisher.put(payload, timestamp=stamp())
+            track.published += 1
+        self._est_chunks.setdefault(mode, []).append((slots, est))
+
+    def _fold_history(self) -> None:
+        """Move the poses and estimates of the last cycles into each body's bounded history."""
+        s = self.settings.history
+        by_slot = self._by_slot
+        if self._pose_chunks:
+            for slot, keys, rows in _split_by_slot(self._pose_chunks):
+                track = by_slot[slot]
+                if track.poses is None:
+                    track.poses = History(_POSE_WIDTH, s.duration, s.max_samples, ns=track.ns)
+                track.poses.append(keys, rows)
+                track.last_t = keys[-1].item()
+            self._pose_chunks.clear()
+        for mode, chunks in self._est_chunks.items():
+            if not chunks:
+                continue
+            tables = []
+            for slots, est in chunks:
+                table = np.empty((len(est), _EST_WIDTH))
+                for j, name in enumerate(OUTPUTS):
+                    table[:, 3 * j : 3 * j + 3] = getattr(est, name)
+                table[:, OUT_VALID] = est.valid
+                table[:, N_OUT] = est.n
+                table[:, N_OUT + 1 : N_OUT + 4] = est.p
+                table[:, N_OUT + 4 :] = est.q
+                tables.append((slots, est.t, table))
+            for slot, keys, rows in _split_by_slot(tables):
+                track = by_slot[slot]
+                hist = track.estimates.get(mode)
+                if hist is None:
+                    hist = track.estimates[mode] = History(_EST_WIDTH, s.duration, s.max_samples, ns=track.ns)
+                hist.append(keys, rows)
+            chunks.clear()
+        self._folded = time.monotonic()
 
     # -- queries ------------------------------------------------------------------------
     def _answer(self) -> None:
@@ -351,6 +409,7 @@ class Service:
             query.reply_err(f"posedot: {query.selector}: {exc}")
             return
         with self._lock:
+            self._fold_history()
             bodies = [b for b in self._tracks if query.key_expr.intersects(zenoh.KeyExpr(f"{self.prefix}/{b}/{what}"))]
             work = [self._snapshot(self._tracks[b], what, opts) for b in bodies]
         replies = []
@@ -370,7 +429,7 @@ class Service:
     def _snapshot(self, track: _Track, what: str, opts: "_QueryOptions"):
         """Copy what a query needs out of the shared state (under the lock)."""
         if what == "state":
-            mode = opts.mode or next(iter(track.estimators))
+            mode = opts.mode or self.settings.estimator.modes[0]
             hist = track.estimates.get(mode)
             if hist is None or len(hist) == 0:
                 return None
@@ -409,9 +468,9 @@ class Service:
             return res
         if kind == "state":
             est = _rows_to_estimates(keys, rows, self.settings.estimator.window, extra)
-            imu = self._tracks[body].imu
-            reading = imu.measure(est) if imu is not None else None
-            return [(f"{self.prefix}/{body}/state", payload) for payload in wire.pack_states(body, est, reading)]
+            track = self._tracks[body]
+            reading = track.imu.measure(est) if track.imu is not None else None
+            return [(f"{self.prefix}/{body}/state", payload) for payload in wire.pack_states_many(est, [track.tail] * len(est), reading)]
         # re-estimate
         present = rows[:, 7] > 0
         if present.sum() == 0:
@@ -429,7 +488,7 @@ class Service:
             idx = list(np.flatnonzero(present))
         sub = est.take(np.asarray(idx, dtype=np.int64))
         reading = extra.measure(sub) if extra is not None else None
-        return [(out_key, payload) for payload in wire.pack_states(body, sub, reading)]
+        return [(out_key, payload) for payload in wire.pack_states_many(sub, [wire.body_entry(body)] * len(sub), reading)]
 
     # -- status -----------------------------------------------------------------------
     def status(self) -> dict:
@@ -442,7 +501,7 @@ class Service:
                     "published": tr.published,
                     "last_t": tr.last_t,
                     "rate_hz": round(tr.rate_hz, 3),
-                    "pending": {m: e.pending for m, e in tr.estimators.items()},
+                    "pending": {m: e.pending(tr.slot) for (m, ns), e in self._engines.items() if ns == tr.ns},
                 }
                 for name, tr in self._tracks.items()
             }
@@ -468,6 +527,18 @@ class Service:
         }
 
 
+def _split_by_slot(chunks):
+    """Chunks of (slots, keys, rows) in arrival order -> (slot, keys, rows) per slot, order kept."""
+    slots = np.concatenate([c[0] for c in chunks])
+    keys = np.concatenate([c[1] for c in chunks])
+    rows = np.concatenate([c[2] for c in chunks])
+    order = np.argsort(slots, kind="stable")
+    slots, keys, rows = slots[order], keys[order], rows[order]
+    cuts = np.flatnonzero(np.diff(slots)) + 1
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(slots)]):
+        yield int(slots[a]), keys[a:b], rows[a:b]
+
+
 def _percentiles(seconds: np.ndarray) -> dict:
     """p50/p99/max in ms of the last samples' processing latency (callback to publish)."""
     if len(seconds) == 0:
@@ -481,12 +552,12 @@ def _warm_up() -> None:
     t = np.arange(40) / 100.0
     p, q = np.zeros((40, 3)), np.tile([1.0, 0, 0, 0], (40, 1))
     for mode in ("centered", "causal"):
-        est = posedot.StreamingEstimator(window=0.1, mode=mode)
-        est.push_many(t.tolist(), p, q)
-        est.push_many((t + 1.0).tolist(), p, q)
-        est.flush()
-        posedot.estimate(t, p, q, mode=mode)
-        posedot.estimate((t * 1e9).astype(np.int64), p, q, mode=mode)
+        for keys in (t, (t * 1e9).astype(np.int64)):
+            engine = MultiStreamingEstimator(2, window=0.1, mode=mode, ns=keys.dtype.kind == "i", capacity=8)
+            _, est, _ = engine.push(np.zeros(40, np.int64), keys, p, q)
+            engine.flush()
+            wire.pack_states_many(est, [wire.body_entry("warm-up")] * len(est))
+            posedot.estimate(keys, p, q, mode=mode)
 
 
 def _key_to_s(keys):

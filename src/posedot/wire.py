@@ -192,7 +192,7 @@ def state_dicts(body: str, est, imu=None, json_safe: bool = False) -> list[dict]
     for i, row in enumerate(table):
         if json_safe:
             row = [x if math.isfinite(x) else None for x in row]
-        msg = {"body": body, tkey: ts[i]}
+        msg = {tkey: ts[i]}
         for k, name in enumerate(names):
             msg[name] = row[edges[k] : edges[k + 1]]
         msg["n"] = ns[i]
@@ -201,6 +201,7 @@ def state_dicts(body: str, est, imu=None, json_safe: bool = False) -> list[dict]
         msg["mode"] = est.mode
         if imu is not None:
             msg["imu"] = {"accel": row[edges[-3] : edges[-2]], "gyro": row[edges[-2] : edges[-1]]}
+        msg["body"] = body
         out.append(msg)
     return out
 
@@ -222,9 +223,18 @@ def _str(value: str) -> bytes:
 _LAYOUTS: dict = {}
 
 
-def _layout(body: str, ns: bool, mode: str, with_imu: bool):
-    """A state message's bytes with blanks for the numbers: (template, float offsets, t/n offsets, valid offset)."""
-    key = (body, ns, mode, with_imu)
+def body_entry(body: str) -> bytes:
+    """The msgpack bytes of a state message's last entry, "body": <name>."""
+    return _key("body") + _str(body)
+
+
+def _layout(ns: bool, mode: str, with_imu: bool):
+    """A state message's bytes, less its last entry (body), with blanks for the numbers.
+
+    Returns (template, float offsets, int offsets, valid offset). The body
+    comes last so that every body shares one layout.
+    """
+    key = (ns, mode, with_imu)
     if key in _LAYOUTS:
         return _LAYOUTS[key]
     parts: list[bytes] = []
@@ -249,7 +259,6 @@ def _layout(body: str, ns: bool, mode: str, with_imu: bool):
 
     entries = 18 + (1 if with_imu else 0)
     add(b"\xde" + entries.to_bytes(2, "big"))
-    add(_key("body") + _str(body))
     add(_key("t_ns" if ns else "t"))
     add_int() if ns else add_float()
     for name in _STATE_FIELDS:
@@ -280,17 +289,19 @@ def _layout(body: str, ns: bool, mode: str, with_imu: bool):
 _BYTE = np.arange(8)
 
 
-def pack_states(body: str, est, imu=None) -> list[bytes]:
+def pack_states_many(est, tails: list[bytes], imu=None) -> list[bytes]:
     """Every row of Estimates as a msgpack state message, encoded for the whole batch at once.
 
-    The same map as state_dicts() gives, in a fixed layout (float64 and int64
-    everywhere), so that numpy fills every message's numbers in a few passes.
+    tails[k] is row k's body entry (body_entry(name)), so that rows of many
+    bodies are encoded together. The same map as state_dicts() gives, in a
+    fixed layout (float64 and int64 everywhere), so that numpy fills every
+    message's numbers in a few passes.
     """
     m = len(est)
     if m == 0:
         return []
     ns = est.t.dtype.kind in "iu"
-    template, f_off, i_off, valid_at = _layout(body, ns, est.mode, imu is not None)
+    template, f_off, i_off, valid_at = _layout(ns, est.mode, imu is not None)
     cols = [] if ns else [est.t[:, None].astype(np.float64)]
     cols += [getattr(est, f) for f in _STATE_FIELDS]
     cols.append(np.full((m, 1), est.window))
@@ -304,4 +315,9 @@ def pack_states(body: str, est, imu=None) -> list[bytes]:
     buf[:, valid_at] = np.where(est.valid, 0xC3, 0xC2)
     data = buf.tobytes()
     size = buf.shape[1]
-    return [data[k * size : (k + 1) * size] for k in range(m)]
+    return [data[k * size : (k + 1) * size] + tails[k] for k in range(m)]
+
+
+def pack_states(body: str, est, imu=None) -> list[bytes]:
+    """Every row of Estimates of one body as msgpack state messages."""
+    return pack_states_many(est, [body_entry(body)] * len(est), imu)
