@@ -34,6 +34,7 @@ _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 _JSON = zenoh.Encoding.APPLICATION_JSON
 _EST_WIDTH = N_OUT + 1 + 7  # solved row, n, p, q
 _POSE_WIDTH = 8  # p, q, present
+_CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
 
@@ -187,11 +188,13 @@ class Service:
                 items = [q.get(timeout=0.05)]
             except queue.Empty:
                 continue
-            while len(items) < 4096:
+            size = len(items[0][2])
+            while size < _CYCLE_BYTES:  # bounded cycles: a backlog is worked off in steps
                 try:
                     items.append(q.get_nowait())
                 except queue.Empty:
                     break
+                size += len(items[-1][2])
             with self._lock:
                 self._cycle(items)
                 if time.monotonic() - self._folded > 0.05:  # small, frequent folds: no latency spikes
