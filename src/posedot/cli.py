@@ -215,6 +215,27 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_plot(args) -> int:
+    try:
+        from .plot import plot
+    except ImportError:
+        print("posedot plot: needs matplotlib: pip install 'posedot[plot]'", file=sys.stderr)
+        return 2
+    try:
+        figures = plot(args.result, args.output, args.reference)
+    except ImportError:
+        print("posedot plot: needs matplotlib: pip install 'posedot[plot]'", file=sys.stderr)
+        return 2
+    except (OSError, ValueError, StopIteration) as exc:
+        print(f"posedot plot: {exc}", file=sys.stderr)
+        return 2
+    for title, f in figures.items():
+        rms = ", ".join(f"{a} {v:.4f}" for a, v in zip("xyz", f["rms"]))
+        print(f"{title}: RMS error per axis (median bias removed, {f['samples']} samples): {rms}")
+    print(f"posedot plot: wrote {args.output}", file=sys.stderr)
+    return 0
+
+
 def cmd_bench(args) -> int:
     if args.suite == "service":
         from posedot_service import bench as service_bench
@@ -305,6 +326,12 @@ def build_parser() -> argparse.ArgumentParser:
     qy.add_argument("--prefix", default="posedot")
     _client_args(qy)
     qy.set_defaults(func=cmd_query)
+
+    pl = sub.add_parser("plot", help="draw v, omega, a, alpha with σ bands; with --reference, a virtual IMU against a real one")
+    pl.add_argument("result", help="output of posedot estimate")
+    pl.add_argument("-o", "--output", required=True, help="image to write (PNG, SVG, PDF by extension)")
+    pl.add_argument("--reference", help="CSV with t and gyroscope gx,gy,gz (rad/s) and accelerometer ax,ay,az (m/s²), e.g. BROAD")
+    pl.set_defaults(func=cmd_plot)
 
     b = sub.add_parser("bench", help="run a benchmark and print its figures")
     b.add_argument("suite", choices=("core", "service"), help="what to measure: the numerical core, or the service end to end")
