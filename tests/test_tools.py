@@ -95,3 +95,20 @@ def test_query_history_and_reestimate_as_csv_and_json(live):
     # a body the service does not know
     proc = cli("query", "nobody", "--connect", ep)
     assert proc.returncode == 1 and "no estimates" in proc.stderr
+
+
+def test_watch_shows_a_row_per_body(live):
+    service, client, ep = live
+    gen = subprocess.Popen([sys.executable, "-m", "posedot", "simulate", "--bodies", "2", "--rate", "100", "--duration", "3", "--connect", ep])
+    try:
+        time.sleep(1.5)
+        proc = cli("watch", "--count", "3", "--interval", "0.3", "--connect", ep)
+    finally:
+        gen.wait(timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    last = proc.stdout.split("posedot watch")[-1].splitlines()
+    rows = [ln for ln in last if ln.startswith("body0")]
+    assert [r.split()[0] for r in rows] == ["body000", "body001"]
+    rate, speed, spin, latency = (float(v) for v in rows[0].split()[2:6])
+    assert 50 < rate < 150 and speed > 0 and spin > 0 and latency >= 0
+    assert "latency ms" in last[1] and "rejected" in last[1]

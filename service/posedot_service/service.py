@@ -86,6 +86,8 @@ class _Track:
     rate_t0: float = field(default_factory=time.monotonic)
     rate_count: int = 0
     rate_hz: float = 0.0
+    latency_ms: float = float("nan")  # callback to put, of its last sample in the last cycle
+    queued_at: float = 0.0
 
 
 class Service:
@@ -228,7 +230,7 @@ class Service:
     def _cycle(self, items: list) -> None:
         """Decode a batch of input samples and estimate all of them, whatever their bodies."""
         cols = {False: ([], [], [], [], []), True: ([], [], [], [], [])}  # slot, t, p, q, valid per time type
-        for kind, key, payload, encoding, _ in items:
+        for kind, key, payload, encoding, queued_at in items:
             body = key.split("/")[self._body_chunk] if kind == 0 else None
             try:
                 obj = wire.loads(payload, encoding)
@@ -250,6 +252,7 @@ class Service:
                 if track is None:
                     continue
                 track.received += 1
+                track.queued_at = queued_at
                 ns = isinstance(t, int)
                 if track.ns is None:
                     track.ns = ns
@@ -269,6 +272,9 @@ class Service:
                 self._estimate(ns, c)
         now = time.monotonic()
         for track in self._tracks.values():
+            if track.queued_at:
+                track.latency_ms = (now - track.queued_at) * 1e3
+                track.queued_at = 0.0
             if now - track.rate_t0 >= 1.0:
                 track.rate_hz = (track.received - track.rate_count) / (now - track.rate_t0)
                 track.rate_t0, track.rate_count = now, track.received
@@ -504,6 +510,7 @@ class Service:
                     "published": tr.published,
                     "last_t": tr.last_t,
                     "rate_hz": round(tr.rate_hz, 3),
+                    "latency_ms": None if tr.latency_ms != tr.latency_ms else round(tr.latency_ms, 3),
                     "pending": {m: e.pending(tr.slot) for (m, ns), e in self._engines.items() if ns == tr.ns},
                 }
                 for name, tr in self._tracks.items()

@@ -123,3 +123,57 @@ def _json_safe(obj):
     if isinstance(obj, dict):
         return {k: _json_safe(v) for k, v in obj.items()}
     return obj
+
+
+def watch_table(status_replies: list[dict], latest: dict) -> str:
+    """The text of one `posedot watch` screen."""
+    lines = [f"{'body':<16} {'instance':<18} {'rate Hz':>9} {'|v| m/s':>9} {'|ω| rad/s':>10} {'latency ms':>11} {'rejected':>9} {'published':>10}"]
+    for st in sorted(status_replies, key=lambda s: s["instance"]):
+        for body, b in sorted(st["bodies"].items()):
+            m = latest.get(body)
+            speed = _norm(m["v"]) if m else float("nan")
+            spin = _norm(m["omega"]) if m else float("nan")
+            lat = b.get("latency_ms")
+            lines.append(
+                f"{body:<16} {st['instance'][:18]:<18} {b['rate_hz']:>9.1f} {speed:>9.3f} {spin:>10.3f} "
+                f"{(lat if lat is not None else float('nan')):>11.2f} {sum(b['rejected'].values()):>9d} {b['published']:>10d}"
+            )
+    if len(lines) == 1:
+        lines.append("(no bodies yet)")
+    return "\n".join(lines)
+
+
+def _norm(v) -> float:
+    vals = [x if x is not None else float("nan") for x in v]
+    return math.sqrt(sum(x * x for x in vals))
+
+
+def watch(session: zenoh.Session, prefix: str = "posedot", interval: float = 0.25, count: int | None = None, out=sys.stdout) -> None:
+    """A live table, one row per body, refreshed every interval seconds (count times, or until Ctrl-C)."""
+    latest: dict = {}
+
+    def on_state(sample):
+        try:
+            m = wire.loads(sample.payload.to_bytes(), str(sample.encoding))
+            latest[m["body"]] = m
+        except Exception:  # noqa: BLE001 - a bad message must not stop the display
+            pass
+
+    sub = session.declare_subscriber(f"{prefix}/*/state", on_state)
+    tty = out.isatty()
+    shown = 0
+    try:
+        while count is None or shown < count:
+            replies = [json.loads(r.ok.payload.to_string()) for r in session.get(f"{prefix}/@status", timeout=2.0) if r.ok]
+            screen = watch_table(replies, latest)
+            stamp = time.strftime("%H:%M:%S")
+            if tty:
+                out.write("\x1b[H\x1b[2J")
+            out.write(f"posedot watch — {prefix}/** — {stamp} (Ctrl-C to stop)\n{screen}\n")
+            out.flush()
+            shown += 1
+            time.sleep(interval)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.undeclare()

@@ -184,6 +184,21 @@ def cmd_query(args) -> int:
     return 0
 
 
+def cmd_watch(args) -> int:
+    from posedot_service.tools import watch
+
+    try:
+        session = _client_session(args, "watch")
+    except SystemExit as exc:
+        print(exc, file=sys.stderr)
+        return 1
+    try:
+        watch(session, prefix=args.prefix, interval=args.interval, count=args.count)
+    finally:
+        session.close()
+    return 0
+
+
 def cmd_simulate(args) -> int:
     from posedot_service.simulator import simulate
 
@@ -333,6 +348,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--reference", help="CSV with t and gyroscope gx,gy,gz (rad/s) and accelerometer ax,ay,az (m/s²), e.g. BROAD")
     pl.set_defaults(func=cmd_plot)
 
+    wt = sub.add_parser("watch", help="a live table of the bodies a running service estimates")
+    wt.add_argument("--interval", type=_positive, default=0.25, help="seconds between refreshes (default 0.25)")
+    wt.add_argument("--count", type=int, help="refresh this many times, then stop (default: until Ctrl-C)")
+    wt.add_argument("--prefix", default="posedot")
+    _client_args(wt)
+    wt.set_defaults(func=cmd_watch)
+
     b = sub.add_parser("bench", help="run a benchmark and print its figures")
     b.add_argument("suite", choices=("core", "service"), help="what to measure: the numerical core, or the service end to end")
     b.add_argument("--repeat", type=int, default=5, help="runs per figure; the median is quoted (default 5)")
@@ -344,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command in ("simulate", "replay", "query") and not args.connect and not args.listen and not args.zenoh_config:
+    if args.command in ("simulate", "replay", "query", "watch") and not args.connect and not args.listen and not args.zenoh_config:
         args.connect = ["tcp/127.0.0.1:7447"]
     return args.func(args)
 
