@@ -61,17 +61,13 @@ def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pos
     return sent
 
 
-def _bound(text: str) -> str:
-    return text.strip()
-
-
 def query(session: zenoh.Session, body: str, prefix: str = "posedot", last=None, start=None, end=None, window=None, mode=None, limit=None):
     """Ask a running service for a body's estimates: ([state messages sorted by time], [errors])."""
     params = []
     if last is not None:
         params.append(f"_time=[now(-{last})..]")
     elif start is not None or end is not None:
-        params.append(f"_time=[{_bound(start) if start else ''}..{_bound(end) if end else ''}]")
+        params.append(f"_time=[{(start or '').strip()}..{(end or '').strip()}]")
     if window is not None:
         params.append(f"window={window:g}")
     if mode is not None:

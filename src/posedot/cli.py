@@ -110,6 +110,23 @@ def cmd_serve(args) -> int:
     return serve(args.config, args.zenoh_config, args.listen, args.connect)
 
 
+class _NoService(RuntimeError):
+    pass
+
+
+def _with_session(args, command: str, work) -> int:
+    """Run work(session) on a client session; exit code 1 when --wait found no service."""
+    try:
+        session = _client_session(args, command)
+    except _NoService as exc:
+        print(exc, file=sys.stderr)
+        return 1
+    try:
+        return work(session)
+    finally:
+        session.close()
+
+
 def _client_session(args, command: str):
     """A zenoh session for the client commands: --zenoh-config, or a peer on --connect/--listen."""
     import json
@@ -130,7 +147,7 @@ def _client_session(args, command: str):
         while not [r for r in session.liveliness().get("posedot/@alive/*") if r.ok]:
             if time.monotonic() > deadline:
                 session.close()
-                raise SystemExit(f"posedot {command}: no posedot service answered within {args.wait:g} s")
+                raise _NoService(f"posedot {command}: no posedot service answered within {args.wait:g} s")
             time.sleep(0.2)
     time.sleep(0.5)  # let the session reach its peers before the first put or get
     return session
@@ -142,72 +159,54 @@ def cmd_replay(args) -> int:
     from .csvio import CsvError
 
     body = args.body or Path(args.input).stem
-    try:
-        session = _client_session(args, "replay")
-    except SystemExit as exc:
-        print(exc, file=sys.stderr)
-        return 1
-    try:
-        sent = replay(session, args.input, body, key=args.key, speed=args.speed, loop=args.loop, format=args.format)
-    except (CsvError, ValueError) as exc:
-        print(f"posedot replay: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        session.close()
-    print(f"posedot replay: sent {sent} poses of {body} on {args.key.replace('{body}', body)}", file=sys.stderr)
-    return 0
+
+    def work(session) -> int:
+        try:
+            sent = replay(session, args.input, body, key=args.key, speed=args.speed, loop=args.loop, format=args.format)
+        except (CsvError, ValueError) as exc:
+            print(f"posedot replay: {exc}", file=sys.stderr)
+            return 2
+        print(f"posedot replay: sent {sent} poses of {body} on {args.key.replace('{body}', body)}", file=sys.stderr)
+        return 0
+
+    return _with_session(args, "replay", work)
 
 
 def cmd_query(args) -> int:
     from posedot_service.tools import query, write_messages
 
-    try:
-        session = _client_session(args, "query")
-    except SystemExit as exc:
-        print(exc, file=sys.stderr)
-        return 1
-    try:
+    def work(session) -> int:
         selector, msgs, errors = query(
             session, args.body, prefix=args.prefix, last=args.last, start=args.start, end=args.end,
             window=args.window, mode=args.mode, limit=args.limit,
         )
-    finally:
-        session.close()
-    for e in errors:
-        print(f"posedot query: {selector}: {e}", file=sys.stderr)
-    if errors and not msgs:
-        return 2
-    if not msgs:
-        print(f"posedot query: {selector}: no estimates (is the body right, and the range inside the history?)", file=sys.stderr)
-        return 1
-    write_messages(msgs, args.format)
-    return 0
+        for e in errors:
+            print(f"posedot query: {selector}: {e}", file=sys.stderr)
+        if errors and not msgs:
+            return 2
+        if not msgs:
+            print(f"posedot query: {selector}: no estimates (is the body right, and the range inside the history?)", file=sys.stderr)
+            return 1
+        write_messages(msgs, args.format)
+        return 0
+
+    return _with_session(args, "query", work)
 
 
 def cmd_watch(args) -> int:
     from posedot_service.tools import watch
 
-    try:
-        session = _client_session(args, "watch")
-    except SystemExit as exc:
-        print(exc, file=sys.stderr)
-        return 1
-    try:
+    def work(session) -> int:
         watch(session, prefix=args.prefix, interval=args.interval, count=args.count)
-    finally:
-        session.close()
-    return 0
+        return 0
+
+    return _with_session(args, "watch", work)
 
 
 def cmd_simulate(args) -> int:
     from posedot_service.simulator import simulate
 
-    try:
-        session = _client_session(args, "simulate")
-    except SystemExit as exc:
-        print(exc, file=sys.stderr)
-        return 1
-    try:
+    def work(session) -> int:
         sent = simulate(
             session,
             bodies=args.bodies,
@@ -224,10 +223,10 @@ def cmd_simulate(args) -> int:
             seed=args.seed,
             echo=args.echo,
         )
-    finally:
-        session.close()
-    print(f"posedot simulate: sent {sent} poses", file=sys.stderr)
-    return 0
+        print(f"posedot simulate: sent {sent} poses", file=sys.stderr)
+        return 0
+
+    return _with_session(args, "simulate", work)
 
 
 def cmd_plot(args) -> int:
