@@ -47,7 +47,9 @@ def cmd_estimate(args) -> int:
         imu = None
         if args.imu_lever_arm is not None or args.imu_orientation is not None:
             imu = VirtualImu(lever_arm=args.imu_lever_arm or (0, 0, 0), orientation=args.imu_orientation or (1, 0, 0, 0))
-        table, kept, t, p, q, present = _read_for_estimate(args.input, args.quat_order, args.on_error, format=args.format)
+        table, kept, t, p, q, present = _read_for_estimate(
+            args.input, args.quat_order, args.on_error, format=args.format, topic=args.topic, frame=args.frame
+        )
     except (CsvError, ValueError) as exc:
         print(f"posedot estimate: {exc}", file=sys.stderr)
         return 2
@@ -70,11 +72,11 @@ def cmd_estimate(args) -> int:
     return 0
 
 
-def _read_for_estimate(path, quat_order="wxyz", on_error="raise", extra_columns=(), format=None):
+def _read_for_estimate(path, quat_order="wxyz", on_error="raise", extra_columns=(), format=None, topic=None, frame=None):
     """A recording as arrays estimate() takes: (table, kept rows, t, p, q, present)."""
     from .csvio import read_poses
 
-    table = read_poses(path, format=format, quat_order=quat_order, on_error=on_error, extra_columns=extra_columns)
+    table = read_poses(path, format=format, quat_order=quat_order, on_error=on_error, extra_columns=extra_columns, topic=topic, frame=frame)
     kept = np.flatnonzero(~table.skipped)
     present = table.present[kept]
     p = np.where(present[:, None], table.p[kept], 0.0)
@@ -274,8 +276,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("estimate", help="estimate a recorded pose file offline")
-    p.add_argument("input", help="recording: posedot CSV (header t or t_ns, px, py, pz, qw, qx, qy, qz), TUM or EuRoC")
-    p.add_argument("--format", choices=("csv", "tum", "euroc"), help="the input's format (default: told from the file)")
+    p.add_argument("input", help="recording: posedot CSV (header t or t_ns, px, py, pz, qw, qx, qy, qz), TUM, EuRoC, or a ROS 1/2 bag")
+    p.add_argument("--format", choices=("csv", "tum", "euroc", "bag"), help="the input's format (default: told from the file)")
+    p.add_argument("--topic", help="bags: the PoseStamped, TransformStamped or tf topic, e.g. /vicon/drone/pose")
+    p.add_argument("--frame", help="bags, tf topics: the child frame id to take")
     p.add_argument("-o", "--output", required=True, help="CSV to write, one row per input row")
     p.add_argument("--window", type=_positive, default=0.1, help="regression window Δt in seconds (default 0.1)")
     p.add_argument("--mode", choices=("centered", "causal"), default="centered", help="window placement (default centered)")

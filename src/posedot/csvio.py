@@ -141,8 +141,17 @@ def detect_format(path) -> str:
     )
 
 
-def read_poses(path, format: str | None = None, quat_order: str = "wxyz", on_error: str = "raise", extra_columns=()) -> PoseTable:
-    """Read a recording in any supported format (detected from the file unless format says)."""
+def read_poses(
+    path, format: str | None = None, quat_order: str = "wxyz", on_error: str = "raise", extra_columns=(), topic=None, frame=None
+) -> PoseTable:
+    """Read a recording in any supported format (detected from the file unless format says).
+
+    Bags (ROS 1 .bag, ROS 2 directory) need topic, and frame for a tf topic.
+    """
+    from .bags import is_bag, read_bag
+
+    if format == "bag" or (format is None and is_bag(path)):
+        return read_bag(path, topic, frame)
     fmt = format or detect_format(path)
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {', '.join(FORMATS)}, not {fmt!r}")
