@@ -265,3 +265,25 @@ def test_block_policy_pushes_back_instead_of_dropping(lab):
     (_, status), = get(client, "posedot/@status")[0]
     assert status["queue"]["dropped"] == 0
     assert status["processing_latency_ms"]["samples"] == 200
+
+
+def test_ros2_pose_stamped_over_rmw_zenoh_keys(lab):
+    from posedot import ros2
+
+    service, client = lab({"ROS2__ENABLED": "true", "ROS2__DOMAIN": "3", "ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=150)
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    for hash_chunk in ("TypeHashNotSupported",):
+        key = f"3/vicon/quad7/pose/geometry_msgs::msg::dds_::PoseStamped_/{hash_chunk}"
+        for i in range(150):
+            client.put(key, ros2.encode_pose_stamped(int(t_ns[i]), "world", p[i], q[i]), encoding=zenoh.Encoding.APPLICATION_CDR)
+    client.put("3/vicon/quad7/pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_00", b"\x00\x01\x00\x00garbage")
+    wait_for(lambda: len(out.messages("quad7")) == 150, what="estimates from ROS 2 poses")
+    got = out.messages("quad7")
+    assert [m["t_ns"] for m in got] == t_ns.tolist()
+    ref = posedot.estimate(t_ns, p, q, window=0.1, mode="causal")
+    assert np.nanmax(np.abs(np.array([m["omega"] for m in got], dtype=float) - ref.omega)) <= 1e-9 * np.nanmax(np.abs(ref.omega))
+    (_, status), = get(client, "posedot/@status")[0]
+    assert status["bodies"]["quad7"]["rejected"] == {"cdr": 1}

@@ -45,6 +45,22 @@ class InputSettings(_Section):
         return v
 
 
+class Ros2Settings(_Section):
+    """Poses from ROS 2 topics carried by rmw_zenoh (geometry_msgs/msg/PoseStamped, CDR)."""
+
+    enabled: bool = False
+    domain: int = Field(default=0, ge=0, le=232)
+    pose_topic: str = "/vicon/{body}/pose"  # {body} is one chunk of the topic name
+
+    @field_validator("pose_topic")
+    @classmethod
+    def _one_body_chunk(cls, v: str) -> str:
+        chunks = v.strip("/").split("/")
+        if not v.startswith("/") or chunks.count("{body}") != 1 or v.count("{body}") != 1:
+            raise ValueError("must be an absolute topic holding {body} once as a whole name chunk (e.g. '/vicon/{body}/pose')")
+        return v
+
+
 class EstimatorSettings(_Section):
     window: PositiveFloat = 0.1
     modes: list[Literal["centered", "causal"]] = Field(default=["centered"], min_length=1)
@@ -90,6 +106,7 @@ class Settings(_Section):
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
     zenoh: ZenohSettings = ZenohSettings()
     input: InputSettings = InputSettings()
+    ros2: Ros2Settings = Ros2Settings()
     estimator: EstimatorSettings = EstimatorSettings()
     output: OutputSettings = OutputSettings()
     history: HistorySettings = HistorySettings()

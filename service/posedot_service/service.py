@@ -19,7 +19,7 @@ import numpy as np
 import zenoh
 
 import posedot
-from posedot import wire
+from posedot import ros2, wire
 from posedot.errors import InvalidPose
 from posedot.multistream import REASONS, MultiStreamingEstimator
 from posedot.validation import problem_message
@@ -117,6 +117,10 @@ class Service:
         self._latency: deque = deque(maxlen=100_000)  # seconds from zenoh callback to estimates put
         template = s.input.key
         self._body_chunk = template.split("/").index("{body}")
+        # rmw_zenoh: <domain>/<topic>/<type>/<type hash>; Humble sends TypeHashNotSupported
+        topic = s.ros2.pose_topic.strip("/")
+        self._ros_expr = f"{s.ros2.domain}/{topic.replace('{body}', '*')}/{ros2.dds_type_name(ros2.POSE_STAMPED)}/*"
+        self._ros_body_chunk = 1 + topic.split("/").index("{body}")
         self._input_expr = template.replace("{body}", "*")
         self._allow = set(s.input.bodies)
 
@@ -134,6 +138,8 @@ class Service:
         self._subscribers.append(z.declare_subscriber(self._input_expr, self._on_pose))
         if s.input.frame_key:
             self._subscribers.append(z.declare_subscriber(s.input.frame_key, self._on_frame))
+        if s.ros2.enabled:
+            self._subscribers.append(z.declare_subscriber(self._ros_expr, self._on_ros_pose))
         for what in ("state", "estimate", "pose"):
             self._declared.append(z.declare_queryable(f"{self.prefix}/*/{what}", self._on_query))
         self._declared.append(z.declare_queryable(f"{self.prefix}/@status", self._on_query))
@@ -175,6 +181,9 @@ class Service:
 
     def _on_frame(self, sample: zenoh.Sample) -> None:
         self._enqueue((1, str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), time.monotonic()))
+
+    def _on_ros_pose(self, sample: zenoh.Sample) -> None:
+        self._enqueue((2, str(sample.key_expr), sample.payload.to_bytes(), "application/cdr", time.monotonic()))
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
@@ -230,15 +239,22 @@ class Service:
     def _cycle(self, items: list) -> None:
         """Decode a batch of input samples and estimate all of them, whatever their bodies."""
         cols = {False: ([], [], [], [], []), True: ([], [], [], [], [])}  # slot, t, p, q, valid per time type
+        xyzw = self.settings.input.quat_order == "xyzw"
         for kind, key, payload, encoding, queued_at in items:
-            body = key.split("/")[self._body_chunk] if kind == 0 else None
+            body = key.split("/")[self._body_chunk if kind == 0 else self._ros_body_chunk] if kind != 1 else None
             try:
-                obj = wire.loads(payload, encoding)
-                if kind == 0:
-                    entries = [(body, t, p, qv, valid) for t, p, qv, valid in wire.decode_poses(obj)]
+                if kind == 2:  # ROS 2 PoseStamped in CDR: stamp from the header, quaternion made wxyz
+                    t, _, p, qv = ros2.decode_pose_stamped(payload)
+                    entries = [(body, t, p, qv, True)]
                 else:
-                    t, found = wire.decode_frame(obj)
-                    entries = [(name, t, p, qv, valid) for name, p, qv, valid in found]
+                    obj = wire.loads(payload, encoding)
+                    if kind == 0:
+                        entries = [(body, t, p, qv, valid) for t, p, qv, valid in wire.decode_poses(obj)]
+                    else:
+                        t, found = wire.decode_frame(obj)
+                        entries = [(name, t, p, qv, valid) for name, p, qv, valid in found]
+                    if xyzw:  # the engines take wxyz
+                        entries = [(n, t, p, qv if qv is None else [qv[3], qv[0], qv[1], qv[2]], v) for n, t, p, qv, v in entries]
             except InvalidPose as exc:
                 self.counters["malformed"] += 1
                 self._log.warning(key, exc.reason, str(exc))
@@ -285,7 +301,7 @@ class Service:
             e = self.settings.estimator
             engine = self._engines[(mode, ns)] = MultiStreamingEstimator(
                 self.settings.history.max_bodies, window=e.window, mode=mode, ns=ns,
-                quat_order=self.settings.input.quat_order, max_gap=e.max_gap, min_samples=e.min_samples,
+                quat_order="wxyz", max_gap=e.max_gap, min_samples=e.min_samples,
             )
         return engine
 
@@ -303,8 +319,6 @@ class Service:
 
     def _account(self, slots, t, P, Q, valid, codes) -> None:
         """Rejections per body and reason; the accepted poses (and dropouts) into the raw history."""
-        if self.settings.input.quat_order == "xyzw":
-            Q = Q[:, [3, 0, 1, 2]]
         norm = np.linalg.norm(Q, axis=1)
         by_slot = self._by_slot
         for i in np.flatnonzero(codes):
