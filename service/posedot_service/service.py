@@ -34,6 +34,8 @@ _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 _JSON = zenoh.Encoding.APPLICATION_JSON
 _EST_WIDTH = N_OUT + 1 + 7  # solved row, n, p, q
 _POSE_WIDTH = 8  # p, q, present
+# history folds cost ~1.3 µs a pose: small and frequent, so that no sample waits long behind one
+_FOLD_EVERY = 0.05  # seconds
 _CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
@@ -208,7 +210,7 @@ class Service:
                 size += len(items[-1][2])
             with self._lock:
                 self._cycle(items)
-                if time.monotonic() - self._folded > 0.05:  # small, frequent folds: no latency spikes
+                if time.monotonic() - self._folded > _FOLD_EVERY:
                     self._fold_history()
             done = time.monotonic()
             self._latency.extend(done - item[4] for item in items)
@@ -363,7 +365,14 @@ class Service:
         for track, payload in zip(tracks, payloads):
             track.publisher.put(payload, timestamp=stamp())
             track.published += 1
-        self._est_chunks.setdefault(mode, []).append((slots, est))
+        table = np.empty((m, _EST_WIDTH))  # built here, a little per cycle, so folds stay short
+        for j, name in enumerate(OUTPUTS):
+            table[:, 3 * j : 3 * j + 3] = getattr(est, name)
+        table[:, OUT_VALID] = est.valid
+        table[:, N_OUT] = est.n
+        table[:, N_OUT + 1 : N_OUT + 4] = est.p
+        table[:, N_OUT + 4 :] = est.q
+        self._est_chunks.setdefault(mode, []).append((slots, est.t, table))
 
     def _fold_history(self) -> None:
         """Move the poses and estimates of the last cycles into each body's bounded history."""
@@ -380,17 +389,7 @@ class Service:
         for mode, chunks in self._est_chunks.items():
             if not chunks:
                 continue
-            tables = []
-            for slots, est in chunks:
-                table = np.empty((len(est), _EST_WIDTH))
-                for j, name in enumerate(OUTPUTS):
-                    table[:, 3 * j : 3 * j + 3] = getattr(est, name)
-                table[:, OUT_VALID] = est.valid
-                table[:, N_OUT] = est.n
-                table[:, N_OUT + 1 : N_OUT + 4] = est.p
-                table[:, N_OUT + 4 :] = est.q
-                tables.append((slots, est.t, table))
-            for slot, keys, rows in _split_by_slot(tables):
+            for slot, keys, rows in _split_by_slot(chunks):
                 track = by_slot[slot]
                 hist = track.estimates.get(mode)
                 if hist is None:
