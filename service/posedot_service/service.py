@@ -34,8 +34,7 @@ _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 _JSON = zenoh.Encoding.APPLICATION_JSON
 _EST_WIDTH = N_OUT + 1 + 7  # solved row, n, p, q
 _POSE_WIDTH = 8  # p, q, present
-# history folds cost ~1.3 µs a pose: small and frequent, so that no sample waits long behind one
-_FOLD_EVERY = 0.05  # seconds
+_FOLD_EVERY = 0.05  # seconds between history folds (on their own thread)
 _CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
@@ -102,13 +101,13 @@ class Service:
         self.prefix = s.output.prefix
         self._queue: queue.Queue = queue.Queue(maxsize=s.queue.size)
         self._queries: queue.Queue = queue.Queue(maxsize=1024)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # body state and engines (the worker)
+        self._hist_lock = threading.Lock()  # the bodies' histories (the folder, queries); taken after _lock
         self._tracks: dict[str, _Track] = {}
         self._by_slot: list[_Track] = []
         self._engines: dict = {}  # (mode, ns) -> MultiStreamingEstimator over every body's slot
         self._pose_chunks: list = []  # accepted poses not yet folded into the bodies' histories
         self._est_chunks: dict = {}  # mode -> estimates not yet folded
-        self._folded = time.monotonic()
         self._log = _RateLimitedLog()
         self._subscribers: list = []
         self._declared: list = []
@@ -134,6 +133,7 @@ class Service:
         self._threads = [
             threading.Thread(target=self._work, name="posedot-estimate", daemon=True),
             threading.Thread(target=self._answer, name="posedot-query", daemon=True),
+            threading.Thread(target=self._folder, name="posedot-history", daemon=True),
         ]
         for th in self._threads:
             th.start()
@@ -160,7 +160,7 @@ class Service:
             for (mode, _), engine in self._engines.items():
                 slots, est, _ = engine.flush()
                 self._publish(mode, slots, est)
-            self._fold_history()
+        self._fold_pending()
         for d in self._declared:
             d.undeclare()
         for track in self._tracks.values():
@@ -210,8 +210,6 @@ class Service:
                 size += len(items[-1][2])
             with self._lock:
                 self._cycle(items)
-                if time.monotonic() - self._folded > _FOLD_EVERY:
-                    self._fold_history()
             done = time.monotonic()
             self._latency.extend(done - item[4] for item in items)
 
@@ -374,19 +372,34 @@ class Service:
         table[:, N_OUT + 4 :] = est.q
         self._est_chunks.setdefault(mode, []).append((slots, est.t, table))
 
-    def _fold_history(self) -> None:
-        """Move the poses and estimates of the last cycles into each body's bounded history."""
+    def _folder(self) -> None:
+        """Folds the worker's chunks into the histories, off the worker's thread."""
+        while self._running.is_set():
+            time.sleep(_FOLD_EVERY)
+            self._fold_pending()
+
+    def _fold_pending(self) -> None:
+        with self._lock:  # take the chunks, and the history lock before anyone else can: order kept
+            poses, estimates = self._pose_chunks, self._est_chunks
+            self._pose_chunks, self._est_chunks = [], {}
+            self._hist_lock.acquire()
+        try:
+            self._fold(poses, estimates)
+        finally:
+            self._hist_lock.release()
+
+    def _fold(self, pose_chunks: list, est_chunks: dict) -> None:
+        """Move poses and estimates of past cycles into each body's bounded history (under _hist_lock)."""
         s = self.settings.history
         by_slot = self._by_slot
-        if self._pose_chunks:
-            for slot, keys, rows in _split_by_slot(self._pose_chunks):
+        if pose_chunks:
+            for slot, keys, rows in _split_by_slot(pose_chunks):
                 track = by_slot[slot]
                 if track.poses is None:
                     track.poses = History(_POSE_WIDTH, s.duration, s.max_samples, ns=track.ns)
                 track.poses.append(keys, rows)
                 track.last_t = keys[-1].item()
-            self._pose_chunks.clear()
-        for mode, chunks in self._est_chunks.items():
+        for mode, chunks in est_chunks.items():
             if not chunks:
                 continue
             for slot, keys, rows in _split_by_slot(chunks):
@@ -395,8 +408,6 @@ class Service:
                 if hist is None:
                     hist = track.estimates[mode] = History(_EST_WIDTH, s.duration, s.max_samples, ns=track.ns)
                 hist.append(keys, rows)
-            chunks.clear()
-        self._folded = time.monotonic()
 
     # -- queries ------------------------------------------------------------------------
     def _answer(self) -> None:
@@ -431,9 +442,16 @@ class Service:
             query.reply_err(f"posedot: {query.selector}: {exc}")
             return
         with self._lock:
-            self._fold_history()
+            poses, estimates = self._pose_chunks, self._est_chunks
+            self._pose_chunks, self._est_chunks = [], {}
             bodies = [b for b in self._tracks if query.key_expr.intersects(zenoh.KeyExpr(f"{self.prefix}/{b}/{what}"))]
-            work = [self._snapshot(self._tracks[b], what, opts) for b in bodies]
+            tracks = [self._tracks[b] for b in bodies]
+            self._hist_lock.acquire()
+        try:
+            self._fold(poses, estimates)
+            work = [self._snapshot(track, what, opts) for track in tracks]
+        finally:
+            self._hist_lock.release()
         replies = []
         for body, data in zip(bodies, work):
             if data is None:
