@@ -287,3 +287,41 @@ def test_ros2_pose_stamped_over_rmw_zenoh_keys(lab):
     assert np.nanmax(np.abs(np.array([m["omega"] for m in got], dtype=float) - ref.omega)) <= 1e-9 * np.nanmax(np.abs(ref.omega))
     (_, status), = get(client, "posedot/@status")[0]
     assert status["bodies"]["quad7"]["rejected"] == {"cdr": 1}
+
+
+def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
+    from rosbags.typesys import Stores, get_typestore
+
+    from posedot import ros2
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    service, client = lab({"ROS2__PUBLISH": "true", "ESTIMATOR__MODES": '["causal"]', "IMU__R1__LEVER_ARM": "[0.1, 0, 0]"})
+    got = {}
+
+    def on(sample):
+        got.setdefault(str(sample.key_expr), []).append((sample.payload.to_bytes(), sample.attachment.to_bytes(), str(sample.encoding)))
+
+    sub = client.declare_subscriber("0/posedot/**", on)
+    time.sleep(0.3)
+    t, p, q = _poses(n=60)
+    client.put("mocap/r1/pose", msgpack.packb({"t": t.tolist(), "p": p.tolist(), "q": q.tolist()}), encoding=MP)
+    twist_key = ros2.topic_key(0, "/posedot/r1/twist", ros2.TWIST_STAMPED)
+    imu_key = ros2.topic_key(0, "/posedot/r1/imu", ros2.IMU)
+    ref = posedot.estimate(t, p, q, window=0.1, mode="causal")
+    wait_for(lambda: len(got.get(twist_key, [])) == int(ref.valid.sum()) and len(got.get(imu_key, [])) == int(ref.valid.sum()), what="ROS 2 messages")
+    assert twist_key == "0/posedot/r1/twist/geometry_msgs::msg::dds_::TwistStamped_/" + ts.hash_rihs01(ros2.TWIST_STAMPED)
+    for name in (ros2.POSE_STAMPED, ros2.TWIST_STAMPED, ros2.ACCEL_STAMPED, ros2.IMU):
+        assert ros2.TYPE_HASH[name] == ts.hash_rihs01(name)
+    valid = np.flatnonzero(ref.valid)
+    msgs = [ts.deserialize_cdr(payload, ros2.TWIST_STAMPED) for payload, _, _ in got[twist_key]]
+    np.testing.assert_allclose([[m.twist.angular.x, m.twist.angular.y, m.twist.angular.z] for m in msgs], ref.omega[valid], rtol=0, atol=1e-9)
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs] == [int(round(x * 1e9)) for x in t[valid]]
+    assert msgs[0].header.frame_id == "r1"
+    seqs = [int.from_bytes(att[:8], "little", signed=True) for _, att, _ in got[twist_key]]
+    assert seqs == list(range(1, len(valid) + 1)) and all(len(att) == 33 and att[16] == 16 for _, att, _ in got[twist_key])
+    imu = ts.deserialize_cdr(got[imu_key][0][0], ros2.IMU)
+    assert imu.header.frame_id == "r1_imu" and imu.orientation_covariance[0] == -1.0
+    tokens = sorted(str(r.ok.key_expr) for r in client.liveliness().get("@ros2_lv/0/**") if r.ok)
+    assert any("/NN/%/%/posedot" in k for k in tokens)
+    assert any("/MP/%/%/posedot/%posedot%r1%twist/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_" in k for k in tokens)
+    sub.undeclare()

@@ -51,8 +51,15 @@ class Ros2Settings(_Section):
     enabled: bool = False
     domain: int = Field(default=0, ge=0, le=232)
     pose_topic: str = "/vicon/{body}/pose"  # {body} is one chunk of the topic name
+    # estimates back as ROS 2 topics (TwistStamped, AccelStamped, and Imu where a virtual IMU is set)
+    publish: bool = False
+    twist_topic: str = "/posedot/{body}/twist"
+    accel_topic: str = "/posedot/{body}/accel"
+    imu_topic: str = "/posedot/{body}/imu"
+    node_name: str = "posedot"
+    frame_id: str = "{body}"  # header.frame_id of the body-frame messages
 
-    @field_validator("pose_topic")
+    @field_validator("pose_topic", "twist_topic", "accel_topic", "imu_topic")
     @classmethod
     def _one_body_chunk(cls, v: str) -> str:
         chunks = v.strip("/").split("/")

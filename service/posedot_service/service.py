@@ -19,6 +19,7 @@ import numpy as np
 import zenoh
 
 import posedot
+import posedot.quaternion
 from posedot import ros2, wire
 from posedot.errors import InvalidPose
 from posedot.multistream import REASONS, MultiStreamingEstimator
@@ -87,6 +88,7 @@ class _Track:
     rate_t0: float = field(default_factory=time.monotonic)
     rate_count: int = 0
     rate_hz: float = 0.0
+    ros: dict = field(default_factory=dict)  # ROS 2 message type -> [publisher, token, gid, sequence]
     latency_ms: float = float("nan")  # callback to put, of its last sample in the last cycle
     queued_at: float = 0.0
 
@@ -146,6 +148,9 @@ class Service:
             self._declared.append(z.declare_queryable(f"{self.prefix}/*/{what}", self._on_query))
         self._declared.append(z.declare_queryable(f"{self.prefix}/@status", self._on_query))
         self._declared.append(z.liveliness().declare_token(f"{self.prefix}/@alive/{s.instance}"))
+        if s.ros2.publish:
+            self._ros_zid = str(z.info.zid())
+            self._declared.append(z.liveliness().declare_token(ros2.node_token(s.ros2.domain, self._ros_zid, 0, s.ros2.node_name)))
         log.info("posedot %s: %s -> %s/<body>/state", s.instance, self._input_expr, self.prefix)
 
     def stop(self) -> None:
@@ -165,6 +170,9 @@ class Service:
             d.undeclare()
         for track in self._tracks.values():
             track.publisher.undeclare()
+            for pub, token, _, _ in track.ros.values():
+                token.undeclare()
+                pub.undeclare()
         self._declared.clear()
 
     # -- zenoh callbacks: enqueue only -------------------------------------------
@@ -231,6 +239,8 @@ class Service:
         cc = zenoh.CongestionControl.BLOCK if s.output.congestion_control == "block" else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(f"{self.prefix}/{body}/state", encoding=_MSGPACK, congestion_control=cc)
         track = _Track(body, len(self._tracks), imu, pub, wire.body_entry(body))
+        if s.ros2.publish:
+            self._declare_ros(track)
         self._tracks[body] = track
         self._by_slot.append(track)
         log.info("new body %s", body)
@@ -371,6 +381,47 @@ class Service:
         table[:, N_OUT + 1 : N_OUT + 4] = est.p
         table[:, N_OUT + 4 :] = est.q
         self._est_chunks.setdefault(mode, []).append((slots, est.t, table))
+        if self.settings.ros2.publish and mode == self.settings.estimator.modes[0]:
+            self._publish_ros(tracks, est)
+
+    def _declare_ros(self, track: _Track) -> None:
+        """rmw_zenoh publishers (data key and graph token) for the body's ROS 2 topics."""
+        r = self.settings.ros2
+        z = self.session
+        topics = [(ros2.TWIST_STAMPED, r.twist_topic), (ros2.ACCEL_STAMPED, r.accel_topic)]
+        if track.imu is not None:
+            topics.append((ros2.IMU, r.imu_topic))
+        for msgtype, template in topics:
+            entity = 1 + 3 * track.slot + len(track.ros)
+            topic = template.replace("{body}", track.name)
+            pub = z.declare_publisher(ros2.topic_key(r.domain, topic, msgtype), encoding=zenoh.Encoding.APPLICATION_CDR)
+            token = z.liveliness().declare_token(ros2.publisher_token(r.domain, self._ros_zid, 0, entity, r.node_name, topic, msgtype))
+            gid = bytes.fromhex(self._ros_zid.rjust(32, "0"))[:12] + entity.to_bytes(4, "little")
+            track.ros[msgtype] = [pub, token, gid, 0]
+
+    def _publish_ros(self, tracks: list, est: posedot.Estimates) -> None:
+        """Each estimate as TwistStamped and AccelStamped (body frame), and Imu where configured."""
+        r = self.settings.ros2
+        ns_time = est.t.dtype.kind in "iu"
+        now_ns = time.time_ns()
+        for i, track in enumerate(tracks):
+            if not est.valid[i] or not track.ros:
+                continue
+            t_ns = int(est.t[i]) if ns_time else int(round(float(est.t[i]) * 1e9))
+            frame = r.frame_id.replace("{body}", track.name)
+            messages = [
+                (ros2.TWIST_STAMPED, ros2.encode_twist_stamped(t_ns, frame, est.v[i], est.omega[i])),
+                (ros2.ACCEL_STAMPED, ros2.encode_accel_stamped(t_ns, frame, est.a[i], est.alpha[i])),
+            ]
+            if ros2.IMU in track.ros:
+                one = est.take(slice(i, i + 1))
+                reading = track.imu.measure(one)
+                q_imu = posedot.quaternion.multiply(est.q[i], track.imu.orientation)
+                messages.append((ros2.IMU, ros2.encode_imu(t_ns, f"{frame}_imu", q_imu, reading.gyro[0], reading.accel[0], est.sigma_omega[i] ** 2)))
+            for msgtype, payload in messages:
+                entry = track.ros[msgtype]
+                entry[3] += 1
+                entry[0].put(payload, attachment=ros2.attachment(entry[3], now_ns, entry[2]))
 
     def _folder(self) -> None:
         """Folds the worker's chunks into the histories, off the worker's thread."""

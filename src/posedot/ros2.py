@@ -22,6 +22,45 @@ ACCEL_STAMPED = "geometry_msgs/msg/AccelStamped"
 IMU = "sensor_msgs/msg/Imu"
 
 
+#: RIHS01 type hashes (the same from Humble's to Lyrical's definitions; tests check them against rosbags)
+TYPE_HASH = {
+    POSE_STAMPED: "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8",
+    TWIST_STAMPED: "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64",
+    ACCEL_STAMPED: "RIHS01_ef1df9eabae0a708cc049a061ebcddc4e2a5f745730100ba680e086a9698b165",
+    IMU: "RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b",
+}
+
+
+def topic_key(domain: int, topic: str, msgtype: str) -> str:
+    """rmw_zenoh's data key: <domain>/<topic without leading slash>/<dds type>/<type hash>."""
+    return f"{domain}/{topic.strip('/')}/{dds_type_name(msgtype)}/{TYPE_HASH[msgtype]}"
+
+
+def mangle(name: str) -> str:
+    """rmw_zenoh's liveliness chunks: '/' becomes '%'."""
+    return name.replace("/", "%")
+
+
+def publisher_token(domain: int, zid: str, node_id: int, entity_id: int, node: str, topic: str, msgtype: str, depth: int = 10) -> str:
+    """Liveliness token announcing a publisher to the ROS graph (reliable, volatile, keep last depth)."""
+    qos = f"1:2:1,{depth}:,:,:,,"
+    return (
+        f"@ros2_lv/{domain}/{zid}/{node_id}/{entity_id}/MP/%/%/{mangle(node)}/{mangle(topic)}/"
+        f"{dds_type_name(msgtype)}/{TYPE_HASH[msgtype]}/{qos}"
+    )
+
+
+def node_token(domain: int, zid: str, node_id: int, node: str) -> str:
+    return f"@ros2_lv/{domain}/{zid}/{node_id}/{node_id}/NN/%/%/{mangle(node)}"
+
+
+def attachment(sequence_number: int, source_timestamp_ns: int, gid: bytes) -> bytes:
+    """rmw_zenoh's attachment in zenoh's serialization: int64, int64, then the 16-byte GID as a sequence."""
+    if len(gid) != 16:
+        raise ValueError("a GID has 16 bytes")
+    return struct.pack("<qq", sequence_number, source_timestamp_ns) + b"\x10" + gid
+
+
 def dds_type_name(msgtype: str) -> str:
     """geometry_msgs/msg/PoseStamped -> geometry_msgs::msg::dds_::PoseStamped_ (rmw_zenoh key chunk)."""
     pkg, kind, name = msgtype.split("/")
