@@ -45,6 +45,7 @@ def test_serve_command_runs_and_stops_cleanly_on_sigterm(tmp_path):
         client.put("mocap/cli/pose", msgpack.packb({"t": t.tolist(), "p": p.tolist(), "q": q.tolist()}), encoding=MP)
         wait_for(lambda: len(out.messages("cli")) == 50, what="estimates")
         assert all(m["window"] == 0.05 and m["mode"] == "causal" for m in out.messages("cli"))
+        assert all(ts is not None for _, _, ts, _ in out.items)  # stamped by the session's zenoh
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=30) == 0
         assert "stopped" in proc.stderr.read()

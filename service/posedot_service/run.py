@@ -23,6 +23,7 @@ def zenoh_config(settings: Settings, zenoh_config_file=None, listen=None, connec
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(z.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
+        conf.insert_json5("timestamping/enabled", "true")  # zenoh stamps each estimate, not Python
         if not listen:
             conf.insert_json5("listen/endpoints", json.dumps(z.listen))
         if not connect:
@@ -32,6 +33,15 @@ def zenoh_config(settings: Settings, zenoh_config_file=None, listen=None, connec
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     return conf
+
+
+def _timestamping(conf: zenoh.Config) -> bool:
+    """Whether the session stamps every sample itself (then the service need not)."""
+    try:
+        value = json.loads(conf.get_json("timestamping/enabled"))
+    except Exception:  # noqa: BLE001 - absent or unreadable: stamp in the service
+        return False
+    return value is True or (isinstance(value, dict) and value.get(json.loads(conf.get_json("mode"))) is True)
 
 
 def serve(config_file=None, zenoh_config_file=None, listen=None, connect=None) -> int:
@@ -51,7 +61,7 @@ def serve(config_file=None, zenoh_config_file=None, listen=None, connect=None) -
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    service = Service(settings, session)
+    service = Service(settings, session, stamped_by_zenoh=_timestamping(conf))
     service.start()
     print(f"posedot serve: {settings.instance} running; SIGINT or SIGTERM stops", file=sys.stderr, flush=True)
     while not stop.wait(0.5):

@@ -96,9 +96,10 @@ class _Track:
 class Service:
     """posedot on a zenoh session. start() declares everything; stop() drains and undeclares."""
 
-    def __init__(self, settings: Settings, session: zenoh.Session):
+    def __init__(self, settings: Settings, session: zenoh.Session, stamped_by_zenoh: bool = False):
         self.settings = settings
         self.session = session
+        self._stamp = not stamped_by_zenoh  # otherwise each put gets a timestamp here
         s = settings
         self.prefix = s.output.prefix
         self._queue: queue.Queue = queue.Queue(maxsize=s.queue.size)
@@ -369,10 +370,15 @@ class Service:
             track = by_slot[slot]
             for i, payload in zip(idx.tolist(), wire.pack_states_many(sub, [track.tail] * len(idx), track.imu.measure(sub))):
                 payloads[i] = payload
-        stamp = self.session.new_timestamp
-        for track, payload in zip(tracks, payloads):
-            track.publisher.put(payload, timestamp=stamp())
-            track.published += 1
+        if self._stamp:
+            stamp = self.session.new_timestamp
+            for track, payload in zip(tracks, payloads):
+                track.publisher.put(payload, timestamp=stamp())
+                track.published += 1
+        else:
+            for track, payload in zip(tracks, payloads):
+                track.publisher.put(payload)
+                track.published += 1
         table = np.empty((m, _EST_WIDTH))  # built here, a little per cycle, so folds stay short
         for j, name in enumerate(OUTPUTS):
             table[:, 3 * j : 3 * j + 3] = getattr(est, name)
