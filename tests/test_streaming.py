@@ -97,8 +97,9 @@ def test_state_stays_bounded():
     tr = truth(t)
     for i in range(0, len(t), 500):
         s.push_many(t[i : i + 500].tolist(), tr["p"][i : i + 500], tr["q"][i : i + 500])
-        assert s._end - s._start <= 2 * 25 + 500  # window back + pending + one chunk
-        assert s._cap <= 4 * (25 + 500) + 64
+        st = s._engine._st[0]
+        assert st[1] - st[0] <= 2 * 25  # buffered: the window back and the pending poses only
+        assert s._engine._keys.shape[1] <= 4 * (25 + 500) + 64
 
 
 BAD = [

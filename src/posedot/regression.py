@@ -98,44 +98,6 @@ def direct_sums(keys, unit, x, lo, hi, i, inv_h, out):
 
 
 @njit(cache=True)
-def complete_windows(keys, unit, x, pre, nxt, end, lo, back, fwd, flush, centered, t_anchor, h, sums, delta, count):
-    """Streaming: the sums of every pending target (nxt .. end-1) whose window is complete.
-
-    Centred: target i is complete once a sample more than fwd after it is
-    buffered (or when flushing); causal: every target is. Windows are
-    differences of the prefix sums pre (about t_anchor), or direct sums when
-    narrow. Returns (targets done, new nxt, new lo).
-    """
-    inv_h = 1.0 / h
-    done = 0
-    hi = nxt + 1
-    i = nxt
-    while i < end:
-        if centered and not flush and not (keys[end - 1] - keys[i] > fwd):
-            break
-        while keys[i] - keys[lo] > back:
-            lo += 1
-        if hi < i + 1:
-            hi = i + 1
-        if centered:
-            while hi < end and keys[hi] - keys[i] <= fwd:
-                hi += 1
-        else:
-            hi = i + 1
-        if is_narrow(keys, unit, lo, hi, h):
-            direct_sums(keys, unit, x, lo, hi, i, inv_h, sums[done])
-            delta[done] = 0.0
-        else:
-            for f in range(N_FEATURES):
-                sums[done, f] = pre[hi, f] - pre[lo, f]
-            delta[done] = (keys[i] - t_anchor) * unit * inv_h
-        count[done] = hi - lo
-        done += 1
-        i += 1
-    return done, i, lo
-
-
-@njit(cache=True)
 def is_narrow(keys, unit, lo, hi, h):
     """A window spanning less than half the nominal one (h = window / 2)."""
     return (keys[hi - 1] - keys[lo]) * unit < h
