@@ -22,8 +22,7 @@ import posedot
 import posedot.quaternion
 from posedot import ros2, wire
 from posedot.errors import InvalidPose
-from posedot.multistream import REASONS, MultiStreamingEstimator
-from posedot.validation import problem_message
+from posedot.multistream import MultiStreamingEstimator, rejection
 from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
 
 from .config import Settings
@@ -334,14 +333,8 @@ class Service:
         by_slot = self._by_slot
         for i in np.flatnonzero(codes):
             track = by_slot[slots[i]]
-            reason = REASONS[codes[i]]
+            reason, msg = rejection(codes[i], t[i], P[i], Q[i])
             track.rejected[reason] += 1
-            if reason == "non_increasing_time":
-                msg = f"timestamp {t[i]} does not increase on the previous pose"
-            elif reason == "nonfinite_time":
-                msg = f"timestamp {t[i]} is not finite"
-            else:
-                msg = problem_message(reason, P[i], Q[i], norm[i])
             self._log.warning(self.settings.input.key.replace("{body}", track.name), reason, f"t={t[i]}: {msg}")
         keep = codes == 0
         rows = np.full((int(keep.sum()), _POSE_WIDTH), np.nan)

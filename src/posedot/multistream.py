@@ -16,7 +16,7 @@ from numba import njit
 from .batch import Estimates, check_settings, window_reach
 from .regression import N_FEATURES, N_OUT, add_features, direct_sums, is_narrow, prefix_sums, solve_windows
 from .timebase import span
-from .validation import QUAT_NORM_TOLERANCE, check_quat_order
+from .validation import QUAT_NORM_TOLERANCE, check_quat_order, problem_message
 
 # per-slot integer state
 _START, _END, _NEXT, _LO, _HAS_ANCHOR, _HAS_LAST, _USED = range(7)
@@ -25,6 +25,17 @@ _N_STATE = 7
 #: rejection codes of push(): index into REASONS
 REASONS = ("", "nonfinite_time", "non_increasing_time", "nonfinite_position", "nonfinite_quaternion", "zero_quaternion", "non_unit_quaternion")
 _OK, _NONFINITE_T, _NOT_INCREASING, _NONFINITE_P, _NONFINITE_Q, _ZERO_Q, _FAR_Q = range(7)
+
+
+def rejection(code: int, t, p, q_wxyz) -> tuple[str, str]:
+    """(reason, message) of a rejection code of push(), for the pose (t, p, q) it refused."""
+    reason = REASONS[code]
+    if reason == "non_increasing_time":
+        return reason, f"timestamp {t} does not increase on the previous pose"
+    if reason == "nonfinite_time":
+        return reason, f"timestamp {t} is not finite"
+    q = np.asarray(q_wxyz, dtype=float)
+    return reason, problem_message(reason, p, q, float(np.sqrt(q @ q)))
 _NEED_ROOM = -1
 
 

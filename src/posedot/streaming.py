@@ -8,8 +8,8 @@ import numpy as np
 
 from .batch import Estimates, check_settings
 from .errors import InvalidPose
-from .multistream import REASONS, MultiStreamingEstimator
-from .validation import check_quat_order, problem_message
+from .multistream import MultiStreamingEstimator, rejection
+from .validation import check_quat_order
 
 
 @dataclass(frozen=True)
@@ -91,14 +91,8 @@ class StreamingEstimator:
         taken[index[codes == 0]] = True
         for k in np.flatnonzero(codes):
             i = int(index[k])
-            reason = REASONS[codes[k]]
-            if reason == "non_increasing_time":
-                msg = f"timestamp {t[i]} does not increase on the previous pose"
-            elif reason == "nonfinite_time":
-                msg = f"timestamp {t[i]} is not finite"
-            else:
-                qk = Q[k][[3, 0, 1, 2]] if self.quat_order == "xyzw" else Q[k]
-                msg = problem_message(reason, P[k], qk, float(np.linalg.norm(qk)))
+            qk = Q[k][[3, 0, 1, 2]] if self.quat_order == "xyzw" else Q[k]
+            reason, msg = rejection(codes[k], t[i], P[k], qk)
             rejected.append(Rejection(base + i, _plain(t[i]), reason, msg))
         rejected.sort(key=lambda r: r.index)
         return StreamUpdate(est, rejected, taken)
