@@ -5,7 +5,7 @@ import pytest
 
 import posedot
 from posedot import quaternion as quat
-from posedot.synthetic import jittered_times, truth
+from posedot.synthetic import truth
 
 
 def _truth_estimates(t):

@@ -1,7 +1,6 @@
 """The zenoh service end to end, on real sessions over loopback."""
 
 import json
-import math
 import time
 
 import msgpack
