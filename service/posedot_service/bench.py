@@ -40,6 +40,8 @@ def _conf(listen=None, connect=None) -> zenoh.Config:
 
 
 class _Counter:
+    """Counts poses received (a frame counts its bodies) and samples their latency."""
+
     def __init__(self, frames: bool, sample_every: int = 7):
         self.count = 0
         self.latencies: list[float] = []
@@ -50,17 +52,32 @@ class _Counter:
 
     def on_sample(self, sample) -> None:
         now = time.time()
+        if self._frames:  # input or state frames: {"t", ["mode",] "bodies": {...}, ...}; read up to the body count
+            unpacker = msgpack.Unpacker()
+            unpacker.feed(sample.payload.to_bytes())
+            fields = unpacker.read_map_header()
+            t, bodies = None, 0
+            for _ in range(fields):
+                key = unpacker.unpack()
+                if key == "bodies":
+                    bodies = unpacker.read_map_header()
+                    break
+                value = unpacker.unpack()
+                if key == "t":
+                    t = value
         with self._lock:
-            self.count += 1
-            k = self.count
             if self.first is None:
                 self.first = now
             self.last = now
-        if self._frames or k % self._every == 0:
+            if self._frames:
+                self.count += bodies
+                self.latencies.append(now - t)
+                return
+            self.count += 1
+            k = self.count
+        if k % self._every == 0:
             msg = msgpack.unpackb(sample.payload.to_bytes())
             with self._lock:
-                if self._frames:
-                    self.count += len(msg["bodies"]) - 1
                 self.latencies.append(now - msg["t"])
 
 
@@ -76,7 +93,7 @@ def _run(case: dict, through_service: bool) -> dict:
         "POSEDOT_LOG_LEVEL": "WARNING",
     }
     service = None
-    counter = _Counter(frames=case["frames"] and not through_service)
+    counter = _Counter(frames=case["frames"])
     if through_service:
         service = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", ep], env=env, stderr=subprocess.DEVNULL)
         session = zenoh.open(_conf(connect=ep))
@@ -85,7 +102,8 @@ def _run(case: dict, through_service: bool) -> dict:
             if time.monotonic() > deadline:
                 raise RuntimeError("the service did not start")
             time.sleep(0.2)
-        sub = session.declare_subscriber("posedot/*/state", counter.on_sample)
+        # frames in, frame state messages out: one message per frame each way, as in the raw baseline
+        sub = session.declare_subscriber("posedot/frame" if case["frames"] else "posedot/*/state", counter.on_sample)
     else:
         session = zenoh.open(_conf(listen=ep))
         sub = session.declare_subscriber(case["frame_key"] if case["frames"] else "mocap/*/pose", counter.on_sample)
@@ -148,6 +166,8 @@ def main(args) -> int:
     quick = args.quick
     results: dict = {}
     for name, case in CASES.items():
+        if args.case and name not in args.case:
+            continue
         case = {**case, "frame_key": "mocap/frame"}
         if quick:
             case["duration"] = 1.0

@@ -86,6 +86,15 @@ class OutputSettings(_Section):
     # a full transmit queue: "block" waits (nothing is lost; a slow link slows the service and
     # its input queue fills, counted), "drop" drops estimates silently, as zenoh does by default
     congestion_control: Literal["block", "drop"] = "block"
+    # estimates of poses that came in frames, one message per frame time; "" disables
+    frame_key: str = "{prefix}/frame"
+
+    @field_validator("frame_key")
+    @classmethod
+    def _frame_key(cls, v: str) -> str:
+        if v and (v.startswith("/") or v.endswith("/") or any(c in ("*", "**") or "$" in c for c in v.split("/"))):
+            raise ValueError("must be a key expression without wildcards or leading/trailing '/' (\"\" disables)")
+        return v
 
     @field_validator("prefix")
     @classmethod

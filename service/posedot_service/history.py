@@ -27,9 +27,10 @@ class History:
     def _seconds(self, keys: np.ndarray) -> np.ndarray:
         return keys.astype(np.float64) * 1e-9 if self.ns else keys
 
-    def append(self, keys, rows: np.ndarray) -> None:
+    def append(self, keys, rows: np.ndarray, pick: np.ndarray | None = None) -> None:
+        """Adds rows in time order; with pick, keys[pick] and rows[pick] (taken straight into the table)."""
         keys = np.asarray(keys, dtype=self._keys.dtype)
-        m = len(keys)
+        m = len(keys) if pick is None else len(pick)
         if m == 0:
             return
         if self._end + m > len(self._keys):
@@ -39,8 +40,12 @@ class History:
             nk[:live] = self._keys[self._start : self._end]
             nr[:live] = self._rows[self._start : self._end]
             self._keys, self._rows, self._start, self._end = nk, nr, 0, live
-        self._keys[self._end : self._end + m] = keys
-        self._rows[self._end : self._end + m] = rows
+        if pick is None:
+            self._keys[self._end : self._end + m] = keys
+            self._rows[self._end : self._end + m] = rows
+        else:
+            np.take(keys, pick, out=self._keys[self._end : self._end + m], mode="clip")  # "raise" buffers out
+            np.take(rows, pick, axis=0, out=self._rows[self._end : self._end + m], mode="clip")
         self._end += m
         first = max(self._start, self._end - self.max_rows)
         span = int(self.duration * 1e9) if self.ns else self.duration

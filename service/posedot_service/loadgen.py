@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import struct
 import time
 
 import msgpack
@@ -39,11 +40,19 @@ def main() -> None:
     pubs = [session.declare_publisher(args.key.replace("{body}", b), encoding=enc, congestion_control=block) for b in names]
     frame_pub = session.declare_publisher(args.frame_key, encoding=enc, congestion_control=block)
     ticks = int(args.duration * args.rate)
-    # one second of motion per body, reused: the estimator sees smooth, valid poses
+    # one second of motion per body, reused: the estimator sees smooth, valid poses. Messages are
+    # encoded up front with "t" first, and only its 8 bytes are written at send time, so that the
+    # generator costs little next to what it measures (the raw baseline uses the same messages).
     tt = np.arange(int(args.rate)) / args.rate
     motion = [truth(tt + 10 * k) for k in range(min(args.bodies, 8))]
     P = [[m["p"][i].tolist() for i in range(len(tt))] for m in motion]
     Q = [[m["q"][i].tolist() for i in range(len(tt))] for m in motion]
+    if args.frames:
+        encoded = [[bytearray(msgpack.packb({"t": 0.0, "bodies": {b: {"p": P[i % 8][j], "q": Q[i % 8][j]} for i, b in enumerate(names)}}))] for j in range(len(tt))]
+    else:
+        encoded = [[bytearray(msgpack.packb({"t": 0.0, "p": P[i % 8][j], "q": Q[i % 8][j]})) for i in range(len(names))] for j in range(len(tt))]
+    t_at = 4  # after the map header, "t" (0xa1 0x74) and the float64 marker 0xcb
+    assert encoded[0][0][: t_at] == b"\x82\xa1t\xcb" or encoded[0][0][: t_at] == b"\x83\xa1t\xcb"
     while time.time() < args.start_at:
         time.sleep(0.001)
     t0 = time.monotonic()
@@ -55,13 +64,16 @@ def main() -> None:
             time.sleep(delay)
         elif delay < -0.01:
             late += 1
-        now = time.time()
-        j = k % len(tt)
+        now = struct.pack(">d", time.time())
+        messages = encoded[k % len(tt)]
         if args.frames:
-            frame_pub.put(msgpack.packb({"t": now, "bodies": {b: {"p": P[i % 8][j], "q": Q[i % 8][j]} for i, b in enumerate(names)}}))
+            msg = messages[0]
+            msg[t_at : t_at + 8] = now
+            frame_pub.put(bytes(msg))
         else:
-            for i, pub in enumerate(pubs):
-                pub.put(msgpack.packb({"t": now, "p": P[i % 8][j], "q": Q[i % 8][j]}))
+            for pub, msg in zip(pubs, messages):
+                msg[t_at : t_at + 8] = now
+                pub.put(bytes(msg))
         sent += args.bodies
     elapsed = time.monotonic() - t0
     time.sleep(0.5)

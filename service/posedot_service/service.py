@@ -20,7 +20,7 @@ import zenoh
 
 import posedot
 import posedot.quaternion
-from posedot import ros2, wire
+from posedot import fastwire, ros2, wire
 from posedot.errors import InvalidPose
 from posedot.multistream import MultiStreamingEstimator, rejection
 from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
@@ -77,19 +77,67 @@ class _Track:
     imu: posedot.VirtualImu | None
     publisher: object
     tail: bytes  # the msgpack "body" entry that ends each of its state messages
+    name_key: bytes  # its name as a msgpack str: its key in frame state messages
+    matcher: object = None  # zenoh matching listener of the publisher
     ns: bool | None = None  # time type, fixed by its first pose
     poses: History | None = None
     estimates: dict = field(default_factory=dict)  # mode -> History
-    received: int = 0
-    published: int = 0
     rejected: dict = field(default_factory=lambda: defaultdict(int))
     last_t: object = None
-    rate_t0: float = field(default_factory=time.monotonic)
-    rate_count: int = 0
-    rate_hz: float = 0.0
     ros: dict = field(default_factory=dict)  # ROS 2 message type -> [publisher, token, gid, sequence]
-    latency_ms: float = float("nan")  # callback to put, of its last sample in the last cycle
-    queued_at: float = 0.0
+
+
+@dataclass
+class _FrameLayout:
+    """What the body list of a frame maps to. Frames repeat their bodies, so this is cached."""
+
+    slots: np.ndarray  # slots of the bodies estimated here, in frame order
+    keep: np.ndarray | None  # their indices in the frame (None: all of them)
+    counted: np.ndarray  # slots of every tracked body in the frame (received)
+    ignored: int  # bodies outside the allow-list
+    refused: int  # new bodies past max_bodies
+    mismatched: list  # tracks whose time type is not the frame's
+
+
+class _SlotBytes:
+    """Each body slot's name (msgpack str) and state tail ("body": name), in one array for fastwire."""
+
+    def __init__(self, slots: int):
+        self.table = np.empty(0, np.uint8)
+        self.name_at = np.zeros((slots, 2), np.int64)  # (start, length) in table
+        self.tail_at = np.zeros((slots, 2), np.int64)
+
+    def add(self, slot: int, name: bytes, tail: bytes) -> None:
+        start = len(self.table)
+        self.table = np.concatenate([self.table, np.frombuffer(name + tail, np.uint8)])
+        self.name_at[slot] = (start, len(name))
+        self.tail_at[slot] = (start + len(name), len(tail))
+
+
+class _Columns:
+    """Decoded rows of one time type, gathered as lists, moved into a chunk of arrays in order."""
+
+    def __init__(self):
+        self.slots, self.t, self.p, self.q, self.valid = [], [], [], [], []
+
+    def add(self, slot, t, p, q, valid) -> None:
+        self.slots.append(slot)
+        self.t.append(t)
+        self.p.append(p)
+        self.q.append(q)
+        self.valid.append(valid)
+
+    def move_to(self, chunks: list, ns: bool) -> None:
+        if not self.slots:
+            return
+        chunks.append((
+            np.array(self.slots, dtype=np.int64),
+            np.array(self.t, dtype=np.int64 if ns else np.float64),
+            np.array(self.p, dtype=np.float64).reshape(-1, 3),
+            np.array(self.q, dtype=np.float64).reshape(-1, 4),
+            np.array(self.valid, dtype=bool),
+        ))
+        self.__init__()
 
 
 class Service:
@@ -118,6 +166,25 @@ class Service:
         self._started = time.time()
         self.counters = defaultdict(int)  # dropped_queue, rejected_body_samples, malformed, ...
         self._latency: deque = deque(maxlen=100_000)  # seconds from zenoh callback to estimates put
+        # per body slot, arrays: a frame updates all its bodies at once
+        cap = s.history.max_bodies
+        self._received = np.zeros(cap, np.int64)
+        self._estimated = np.zeros(cap, np.int64)
+        self._published = np.zeros(cap, np.int64)  # estimates put, on the body's key or in a frame message
+        self._queued_at = np.zeros(cap)  # callback time of the body's last sample in this cycle
+        self._latency_ms = np.full(cap, np.nan)  # of that sample, callback to put
+        self._rate_t0 = np.zeros(cap)
+        self._rate_count = np.zeros(cap, np.int64)
+        self._rate_hz = np.zeros(cap)
+        self._matched = np.zeros(cap, bool)  # someone subscribes to the body's own state key
+        self._framed = np.zeros(cap, bool)  # it came in frames: its estimates go out in frame messages too
+        self._frame_layouts: dict = {}
+        self._has_imu = np.zeros(cap, bool)
+        self._bytes = _SlotBytes(cap)
+        self._part = np.zeros(0, np.int64)
+        self._frame_pub = None
+        self._frame_matched = False
+        self._frame_listener = None
         template = s.input.key
         self._body_chunk = template.split("/").index("{body}")
         # rmw_zenoh: <domain>/<topic>/<type>/<type hash>; Humble sends TypeHashNotSupported
@@ -147,6 +214,11 @@ class Service:
         for what in ("state", "estimate", "pose"):
             self._declared.append(z.declare_queryable(f"{self.prefix}/*/{what}", self._on_query))
         self._declared.append(z.declare_queryable(f"{self.prefix}/@status", self._on_query))
+        frame_key = s.output.frame_key.replace("{prefix}", self.prefix)
+        if frame_key:
+            self._frame_pub = z.declare_publisher(frame_key, encoding=_MSGPACK, congestion_control=self._congestion())
+            self._frame_listener = self._frame_pub.declare_matching_listener(self._on_frame_matching)
+            self._frame_matched = self._frame_pub.matching_status.matching
         self._declared.append(z.liveliness().declare_token(f"{self.prefix}/@alive/{s.instance}"))
         if s.ros2.publish:
             self._ros_zid = str(z.info.zid())
@@ -168,7 +240,11 @@ class Service:
         self._fold_pending()
         for d in self._declared:
             d.undeclare()
+        if self._frame_pub is not None:
+            self._frame_listener.undeclare()
+            self._frame_pub.undeclare()
         for track in self._tracks.values():
+            track.matcher.undeclare()
             track.publisher.undeclare()
             for pub, token, _, _ in track.ros.values():
                 token.undeclare()
@@ -194,6 +270,9 @@ class Service:
 
     def _on_ros_pose(self, sample: zenoh.Sample) -> None:
         self._enqueue((2, str(sample.key_expr), sample.payload.to_bytes(), "application/cdr", time.monotonic()))
+
+    def _on_frame_matching(self, status) -> None:
+        self._frame_matched = status.matching
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
@@ -221,6 +300,9 @@ class Service:
             done = time.monotonic()
             self._latency.extend(done - item[4] for item in items)
 
+    def _congestion(self):
+        return zenoh.CongestionControl.BLOCK if self.settings.output.congestion_control == "block" else zenoh.CongestionControl.DROP
+
     def _track(self, body: str) -> _Track | None:
         track = self._tracks.get(body)
         if track is not None:
@@ -236,9 +318,15 @@ class Service:
             return None
         imu_cfg = s.imu.get(body, s.imu.get("*"))
         imu = posedot.VirtualImu(imu_cfg.lever_arm, imu_cfg.orientation, imu_cfg.gravity) if imu_cfg else None
-        cc = zenoh.CongestionControl.BLOCK if s.output.congestion_control == "block" else zenoh.CongestionControl.DROP
-        pub = self.session.declare_publisher(f"{self.prefix}/{body}/state", encoding=_MSGPACK, congestion_control=cc)
-        track = _Track(body, len(self._tracks), imu, pub, wire.body_entry(body))
+        pub = self.session.declare_publisher(f"{self.prefix}/{body}/state", encoding=_MSGPACK, congestion_control=self._congestion())
+        slot = len(self._tracks)
+        track = _Track(body, slot, imu, pub, wire.body_entry(body), wire.name_bytes(body))
+        # no subscriber, no put: estimates of frames then cost only the frame message
+        track.matcher = pub.declare_matching_listener(lambda status: self._matched.__setitem__(slot, status.matching))
+        self._matched[slot] = pub.matching_status.matching
+        self._rate_t0[slot] = time.monotonic()
+        self._has_imu[slot] = imu is not None
+        self._bytes.add(slot, track.name_key, track.tail)
         if s.ros2.publish:
             self._declare_ros(track)
         self._tracks[body] = track
@@ -248,9 +336,14 @@ class Service:
 
     def _cycle(self, items: list) -> None:
         """Decode a batch of input samples and estimate all of them, whatever their bodies."""
-        cols = {False: ([], [], [], [], []), True: ([], [], [], [], [])}  # slot, t, p, q, valid per time type
+        chunks: dict = {False: [], True: []}  # per time type: (slots, t, P, Q, valid) arrays, in arrival order
+        cols = {False: _Columns(), True: _Columns()}  # rows decoded one by one, not yet in chunks
         xyzw = self.settings.input.quat_order == "xyzw"
         for kind, key, payload, encoding, queued_at in items:
+            if kind == 1 and not wire.is_json(encoding):
+                fast = fastwire.parse_frame(payload)
+                if fast is not None and self._fast_frame(fast, queued_at, chunks, cols, xyzw):
+                    continue
             body = key.split("/")[self._body_chunk if kind == 0 else self._ros_body_chunk] if kind != 1 else None
             try:
                 if kind == 2:  # ROS 2 PoseStamped in CDR: stamp from the header, quaternion made wxyz
@@ -270,40 +363,119 @@ class Service:
                 self._log.warning(key, exc.reason, str(exc))
                 track = self._track(body) if body is not None else None
                 if track is not None:  # counted on the body
-                    track.received += 1
+                    self._received[track.slot] += 1
                     track.rejected[exc.reason] += 1
                 continue
             for name, t, p, qv, valid in entries:
                 track = self._track(name)
                 if track is None:
                     continue
-                track.received += 1
-                track.queued_at = queued_at
+                self._received[track.slot] += 1
+                self._queued_at[track.slot] = queued_at
+                if kind == 1:
+                    self._framed[track.slot] = True
                 ns = isinstance(t, int)
-                if track.ns is None:
-                    track.ns = ns
-                elif track.ns != ns:
-                    track.rejected["time_type"] += 1
-                    unit = "integer nanoseconds (t_ns)" if track.ns else "float seconds (t)"
-                    self._log.warning(name, "time_type", f"timestamp {t!r} is not in {unit}, like the body's first pose")
+                if not self._same_time_type(track, ns, t):
                     continue
-                c = cols[ns]
-                c[0].append(track.slot)
-                c[1].append(t)
-                c[2].append(p if valid else _NO_P)
-                c[3].append(qv if valid else _NO_Q)
-                c[4].append(valid)
-        for ns, c in cols.items():
-            if c[0]:
-                self._estimate(ns, c)
-        now = time.monotonic()
-        for track in self._tracks.values():
-            if track.queued_at:
-                track.latency_ms = (now - track.queued_at) * 1e3
-                track.queued_at = 0.0
-            if now - track.rate_t0 >= 1.0:
-                track.rate_hz = (track.received - track.rate_count) / (now - track.rate_t0)
-                track.rate_t0, track.rate_count = now, track.received
+                cols[ns].add(track.slot, t, p if valid else _NO_P, qv if valid else _NO_Q, valid)
+        for ns in (False, True):
+            cols[ns].move_to(chunks[ns], ns)
+            if chunks[ns]:
+                parts = chunks[ns] if len(chunks[ns]) > 1 else None
+                if parts is None:
+                    slots, t, P, Q, valid = chunks[ns][0]
+                else:
+                    slots, t, P, Q, valid = (np.concatenate([c[k] for c in parts]) for k in range(5))
+                self._estimate(slots, t, P, Q, valid)
+        self._after_cycle(time.monotonic())
+
+    def _same_time_type(self, track: _Track, ns: bool, t) -> bool:
+        if track.ns is None:
+            track.ns = ns
+        elif track.ns != ns:
+            track.rejected["time_type"] += 1
+            unit = "integer nanoseconds (t_ns)" if track.ns else "float seconds (t)"
+            self._log.warning(track.name, "time_type", f"timestamp {t!r} is not in {unit}, like the body's first pose")
+            return False
+        return True
+
+    def _fast_frame(self, fast, queued_at: float, chunks: dict, cols: dict, xyzw: bool) -> bool:
+        """A frame read by fastwire into chunks; False (nothing done) to decode it the generic way."""
+        t, names_key, P, Q, valid = fast
+        ns = isinstance(t, int)
+        layout = self._frame_layouts.get((names_key, ns))
+        if layout is None:
+            layout = self._frame_layout(names_key, ns, t)
+            if layout is None:
+                return False
+        c = self.counters
+        if layout.ignored:
+            c["ignored_body_samples"] += layout.ignored
+        if layout.refused:
+            c["rejected_body_samples"] += layout.refused
+            self._log.warning("bodies", "max_bodies", f"frame bodies rejected: max_bodies={self.settings.history.max_bodies} reached")
+        for track in layout.mismatched:
+            self._same_time_type(track, ns, t)
+        self._received[layout.counted] += 1
+        self._queued_at[layout.counted] = queued_at
+        if len(layout.slots):
+            if layout.keep is not None:
+                P, Q, valid = P[layout.keep], Q[layout.keep], valid[layout.keep]
+            if xyzw:
+                Q = Q[:, [3, 0, 1, 2]]
+                Q[~valid] = (1.0, 0.0, 0.0, 0.0)
+            for other in (False, True):  # arrival order is kept across decoders
+                cols[other].move_to(chunks[other], other)
+            chunks[ns].append((layout.slots, np.full(len(layout.slots), t, dtype=np.int64 if ns else np.float64), P, Q, valid))
+        return True
+
+    def _frame_layout(self, names_key: bytes, ns: bool, t) -> _FrameLayout | None:
+        names = fastwire.split_names(names_key)
+        if names is None or len(set(names)) != len(names):
+            return None  # the generic decoder reports it, or resolves duplicates as msgpack does
+        if len(self._frame_layouts) >= 256:  # varying body lists: do not grow
+            self._frame_layouts.clear()
+        slots, keep, counted, mismatched = [], [], [], []
+        ignored = refused = 0
+        for i, name in enumerate(names):
+            track = self._track(name)  # counts this first sample's ignored or refused body itself
+            if track is None:
+                if self._allow and name not in self._allow:
+                    ignored += 1
+                else:
+                    refused += 1
+                continue
+            self._framed[track.slot] = True
+            counted.append(track.slot)
+            if track.ns is None:
+                track.ns = ns
+            if track.ns != ns:
+                mismatched.append(track)
+            else:
+                slots.append(track.slot)
+                keep.append(i)
+        layout = _FrameLayout(
+            np.array(slots, np.int64), None if len(keep) == len(names) else np.array(keep, np.int64),
+            np.array(counted, np.int64), ignored, refused, mismatched,
+        )
+        self._frame_layouts[(names_key, ns)] = layout
+        # this first frame's own counts were taken by _track(); the caller adds them again
+        self.counters["ignored_body_samples"] -= ignored
+        self.counters["rejected_body_samples"] -= refused
+        return layout
+
+    def _after_cycle(self, now: float) -> None:
+        n = len(self._tracks)
+        queued = self._queued_at[:n]
+        done = queued > 0
+        self._latency_ms[:n][done] = (now - queued[done]) * 1e3
+        queued[:] = 0.0
+        due = now - self._rate_t0[:n] >= 1.0
+        if due.any():
+            idx = np.flatnonzero(due)
+            self._rate_hz[idx] = (self._received[idx] - self._rate_count[idx]) / (now - self._rate_t0[idx])
+            self._rate_t0[idx] = now
+            self._rate_count[idx] = self._received[idx]
 
     def _engine(self, mode: str, ns: bool) -> MultiStreamingEstimator:
         engine = self._engines.get((mode, ns))
@@ -315,14 +487,9 @@ class Service:
             )
         return engine
 
-    def _estimate(self, ns: bool, cols) -> None:
-        slots = np.array(cols[0], dtype=np.int64)
-        t = np.array(cols[1], dtype=np.int64 if ns else np.float64)
-        P = np.array(cols[2], dtype=np.float64).reshape(-1, 3)
-        Q = np.array(cols[3], dtype=np.float64).reshape(-1, 4)
-        valid = np.array(cols[4], dtype=bool)
+    def _estimate(self, slots, t, P, Q, valid) -> None:
         for k, mode in enumerate(self.settings.estimator.modes):
-            out_slots, est, codes = self._engine(mode, ns).push(slots, t, P, Q, valid)
+            out_slots, est, codes = self._engine(mode, t.dtype.kind == "i").push(slots, t, P, Q, valid)
             if k == 0:  # every mode sees the same samples: count and keep them once
                 self._account(slots, t, P, Q, valid, codes)
             self._publish(mode, out_slots, est)
@@ -345,33 +512,28 @@ class Service:
         self._pose_chunks.append((slots[keep], t[keep], rows))
 
     def _publish(self, mode: str, slots: np.ndarray, est: posedot.Estimates) -> None:
+        """Puts each estimate on its body's key (if subscribed) and in its frame's message (if any)."""
         m = len(est)
         if m == 0:
             return
         by_slot = self._by_slot
-        tracks = [by_slot[b] for b in slots.tolist()]
-        with_imu = np.array([tr.imu is not None for tr in tracks])
-        payloads: list = [None] * m
-        plain = np.flatnonzero(~with_imu)
-        if len(plain):
-            sub = est.take(plain)
-            for i, payload in zip(plain.tolist(), wire.pack_states_many(sub, [tracks[i].tail for i in plain.tolist()])):
-                payloads[i] = payload
-        for slot in np.unique(slots[with_imu]).tolist():
-            idx = np.flatnonzero(slots == slot)
-            sub = est.take(idx)
-            track = by_slot[slot]
-            for i, payload in zip(idx.tolist(), wire.pack_states_many(sub, [track.tail] * len(idx), track.imu.measure(sub))):
-                payloads[i] = payload
-        if self._stamp:
-            stamp = self.session.new_timestamp
-            for track, payload in zip(tracks, payloads):
-                track.publisher.put(payload, timestamp=stamp())
-                track.published += 1
-        else:
-            for track, payload in zip(tracks, payloads):
-                track.publisher.put(payload)
-                track.published += 1
+        np.add.at(self._estimated, slots, 1)
+        own = self._matched[slots]
+        framed = self._framed[slots] & self._frame_matched
+        sent = own | framed
+        if sent.any():
+            parts = self._messages(est, slots, np.flatnonzero(sent))
+            stamp = self.session.new_timestamp if self._stamp else None
+            for i in np.flatnonzero(own).tolist():
+                flat, at = parts[self._part[i]]
+                payload = flat[at[i, 1] : at[i, 2]].tobytes()
+                if stamp is None:
+                    by_slot[slots[i]].publisher.put(payload)
+                else:
+                    by_slot[slots[i]].publisher.put(payload, timestamp=stamp())
+            if framed.any():
+                self._publish_frames(mode, est, np.flatnonzero(framed), parts, stamp)
+            np.add.at(self._published, slots[sent], 1)
         table = np.empty((m, _EST_WIDTH))  # built here, a little per cycle, so folds stay short
         for j, name in enumerate(OUTPUTS):
             table[:, 3 * j : 3 * j + 3] = getattr(est, name)
@@ -381,7 +543,52 @@ class Service:
         table[:, N_OUT + 4 :] = est.q
         self._est_chunks.setdefault(mode, []).append((slots, est.t, table))
         if self.settings.ros2.publish and mode == self.settings.estimator.modes[0]:
-            self._publish_ros(tracks, est)
+            self._publish_ros([by_slot[b] for b in slots.tolist()], est)
+
+    def _messages(self, est, slots, rows: np.ndarray) -> list:
+        """rows' frame entries and messages: [(flat, at)] per layout, see fastwire.pack_messages.
+
+        Rows are packed in time order, so that a frame's entries are adjacent;
+        self._part[row] says which (flat, at) holds the row.
+        """
+        self._part = part = np.zeros(len(est), np.int64)
+        with_imu = self._has_imu[slots[rows]]
+        by_time = lambda idx: idx[np.argsort(est.t[idx], kind="stable")]  # noqa: E731
+        b = self._bytes
+        out = []
+        plain = rows[~with_imu]
+        if len(plain):
+            out.append(wire.pack_state_messages(est, by_time(plain), slots, b.table, b.name_at, b.tail_at))
+        for slot in np.unique(slots[rows[with_imu]]).tolist():
+            idx = rows[with_imu][slots[rows[with_imu]] == slot]
+            sub = est.take(idx)
+            flat, at = wire.pack_state_messages(sub, np.arange(len(idx)), slots[idx], b.table, b.name_at, b.tail_at,
+                                                self._by_slot[slot].imu.measure(sub))
+            full = np.full((len(est), 3), -1, np.int64)
+            full[idx] = at
+            part[idx] = len(out)
+            out.append((flat, full))
+        return out
+
+    def _publish_frames(self, mode: str, est, rows: np.ndarray, parts: list, stamp) -> None:
+        """One frame state message per time among rows: the bodies a frame brought, estimated together."""
+        t = est.t[rows]
+        order = np.argsort(t, kind="stable")
+        rows, t = rows[order], t[order]
+        cuts = np.flatnonzero(t[1:] != t[:-1]) + 1
+        part = self._part
+        for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), len(rows)]):
+            head = wire.frame_head(t[a].item(), mode, b - a)
+            group = rows[a:b]
+            flat, at = parts[part[group[0]]]
+            if (part[group] == part[group[0]]).all() and (at[group[1:], 0] == at[group[:-1], 2]).all():
+                msg = head + flat[at[group[0], 0] : at[group[-1], 2]].tobytes()  # adjacent: one slice
+            else:  # bodies with a virtual IMU have their own layout
+                msg = head + b"".join(parts[part[r]][0][parts[part[r]][1][r, 0] : parts[part[r]][1][r, 2]].tobytes() for r in group.tolist())
+            if stamp is None:
+                self._frame_pub.put(msg)
+            else:
+                self._frame_pub.put(msg, timestamp=stamp())
 
     def _declare_ros(self, track: _Track) -> None:
         """rmw_zenoh publishers (data key and graph token) for the body's ROS 2 topics."""
@@ -443,21 +650,21 @@ class Service:
         s = self.settings.history
         by_slot = self._by_slot
         if pose_chunks:
-            for slot, keys, rows in _split_by_slot(pose_chunks):
+            for slot, keys, rows, pick in _split_by_slot(pose_chunks):
                 track = by_slot[slot]
                 if track.poses is None:
                     track.poses = History(_POSE_WIDTH, s.duration, s.max_samples, ns=track.ns)
-                track.poses.append(keys, rows)
-                track.last_t = keys[-1].item()
+                track.poses.append(keys, rows, pick)
+                track.last_t = keys[pick[-1]].item()
         for mode, chunks in est_chunks.items():
             if not chunks:
                 continue
-            for slot, keys, rows in _split_by_slot(chunks):
+            for slot, keys, rows, pick in _split_by_slot(chunks):
                 track = by_slot[slot]
                 hist = track.estimates.get(mode)
                 if hist is None:
                     hist = track.estimates[mode] = History(_EST_WIDTH, s.duration, s.max_samples, ns=track.ns)
-                hist.append(keys, rows)
+                hist.append(keys, rows, pick)
 
     # -- queries ------------------------------------------------------------------------
     def _answer(self) -> None:
@@ -586,12 +793,13 @@ class Service:
         with self._lock:
             bodies = {
                 name: {
-                    "received": tr.received,
+                    "received": int(self._received[tr.slot]),
                     "rejected": dict(tr.rejected),
-                    "published": tr.published,
+                    "estimated": int(self._estimated[tr.slot]),
+                    "published": int(self._published[tr.slot]),
                     "last_t": tr.last_t,
-                    "rate_hz": round(tr.rate_hz, 3),
-                    "latency_ms": None if tr.latency_ms != tr.latency_ms else round(tr.latency_ms, 3),
+                    "rate_hz": round(float(self._rate_hz[tr.slot]), 3),
+                    "latency_ms": None if np.isnan(self._latency_ms[tr.slot]) else round(float(self._latency_ms[tr.slot]), 3),
                     "pending": {m: e.pending(tr.slot) for (m, ns), e in self._engines.items() if ns == tr.ns},
                 }
                 for name, tr in self._tracks.items()
@@ -604,6 +812,7 @@ class Service:
                 "input": s.input.key,
                 "frame_key": s.input.frame_key,
                 "output": f"{self.prefix}/<body>/state",
+                "frame_output": str(self._frame_pub.key_expr) if self._frame_pub is not None else None,
                 "window": s.estimator.window,
                 "modes": s.estimator.modes,
                 "bodies": s.input.bodies or "all",
@@ -619,15 +828,16 @@ class Service:
 
 
 def _split_by_slot(chunks):
-    """Chunks of (slots, keys, rows) in arrival order -> (slot, keys, rows) per slot, order kept."""
-    slots = np.concatenate([c[0] for c in chunks])
-    keys = np.concatenate([c[1] for c in chunks])
-    rows = np.concatenate([c[2] for c in chunks])
-    order = np.argsort(slots, kind="stable")
-    slots, keys, rows = slots[order], keys[order], rows[order]
-    cuts = np.flatnonzero(np.diff(slots)) + 1
-    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(slots)]):
-        yield int(slots[a]), keys[a:b], rows[a:b]
+    """Chunks of (slots, keys, rows) in arrival order -> (slot, keys, rows, pick) per slot: keys[pick] in order."""
+    slots = np.concatenate([c[0] for c in chunks]) if len(chunks) > 1 else chunks[0][0]
+    keys = np.concatenate([c[1] for c in chunks]) if len(chunks) > 1 else chunks[0][1]
+    rows = np.concatenate([c[2] for c in chunks]) if len(chunks) > 1 else chunks[0][2]
+    small = slots.astype(np.int16) if len(slots) and slots.max() < 32768 else slots  # numpy radix-sorts 16-bit ints
+    order = np.argsort(small, kind="stable")
+    ordered = slots[order]
+    cuts = np.flatnonzero(np.diff(ordered)) + 1
+    for a, b in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(ordered)].tolist()):
+        yield int(ordered[a]), keys, rows, order[a:b]
 
 
 def _percentiles(seconds: np.ndarray) -> dict:

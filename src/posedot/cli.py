@@ -363,6 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeat", type=int, default=5, help="runs per figure; the median is quoted (default 5)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke test")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    b.add_argument("--case", action="append", metavar="NAME", help="service: run only this case (repeatable; default: all)")
     b.set_defaults(func=cmd_bench)
     return parser
 

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from typing import Any
 
 import msgpack
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
+from . import fastwire
 from .errors import InvalidPose
 
 MSGPACK = "application/msgpack"
@@ -286,7 +288,31 @@ def _layout(ns: bool, mode: str, with_imu: bool):
     return out
 
 
-_BYTE = np.arange(8)
+
+def _state_numbers(est, imu):
+    m = len(est)
+    ns = est.t.dtype.kind in "iu"
+    layout = _layout(ns, est.mode, imu is not None)
+    cols = [] if ns else [est.t[:, None].astype(np.float64)]
+    cols += [getattr(est, f) for f in _STATE_FIELDS]
+    cols.append(np.full((m, 1), est.window))
+    if imu is not None:
+        cols += [imu.accel, imu.gyro]
+    floats = np.concatenate(cols, axis=1)
+    ints = np.stack(([est.t] if ns else []) + [est.n], axis=1)
+    return layout, floats, ints
+
+
+def pack_state_rows(est, imu=None) -> np.ndarray:
+    """(rows, bytes) uint8: each row's state message up to, not including, its body entry."""
+    (template, f_off, i_off, valid_at), floats, ints = _state_numbers(est, imu)
+    return fastwire.pack_rows(template, f_off, i_off, valid_at, floats, ints, est.valid)
+
+
+def pack_state_messages(est, order, slots, table, name_at, tail_at, imu=None):
+    """Frame entries and whole state messages of rows in order: see fastwire.pack_messages."""
+    (template, f_off, i_off, valid_at), floats, ints = _state_numbers(est, imu)
+    return fastwire.pack_messages(template, f_off, i_off, valid_at, floats, ints, est.valid, order, slots, table, name_at, tail_at)
 
 
 def pack_states_many(est, tails: list[bytes], imu=None) -> list[bytes]:
@@ -300,19 +326,7 @@ def pack_states_many(est, tails: list[bytes], imu=None) -> list[bytes]:
     m = len(est)
     if m == 0:
         return []
-    ns = est.t.dtype.kind in "iu"
-    template, f_off, i_off, valid_at = _layout(ns, est.mode, imu is not None)
-    cols = [] if ns else [est.t[:, None].astype(np.float64)]
-    cols += [getattr(est, f) for f in _STATE_FIELDS]
-    cols.append(np.full((m, 1), est.window))
-    if imu is not None:
-        cols += [imu.accel, imu.gyro]
-    vals = np.concatenate(cols, axis=1).astype(">f8")
-    buf = np.tile(template, (m, 1))
-    buf[:, f_off[:, None] + _BYTE] = vals.view(np.uint8).reshape(m, len(f_off), 8)
-    ints = np.stack(([est.t] if ns else []) + [est.n], axis=1).astype(">i8")
-    buf[:, i_off[:, None] + _BYTE] = ints.view(np.uint8).reshape(m, len(i_off), 8)
-    buf[:, valid_at] = np.where(est.valid, 0xC3, 0xC2)
+    buf = pack_state_rows(est, imu)
     data = buf.tobytes()
     size = buf.shape[1]
     return [data[k * size : (k + 1) * size] + tails[k] for k in range(m)]
@@ -321,3 +335,31 @@ def pack_states_many(est, tails: list[bytes], imu=None) -> list[bytes]:
 def pack_states(body: str, est, imu=None) -> list[bytes]:
     """Every row of Estimates of one body as msgpack state messages."""
     return pack_states_many(est, [body_entry(body)] * len(est), imu)
+
+
+def name_bytes(name: str) -> bytes:
+    """A body name as a msgpack str: a frame state message's key for that body."""
+    return _str(name)
+
+
+def frame_head(t, mode: str, count: int) -> bytes:
+    """The bytes of a frame state message before its bodies' entries."""
+    if isinstance(t, (int, np.integer)):
+        head = _key("t_ns") + struct.pack(">Bq", 0xD3, int(t))
+    else:
+        head = _key("t") + struct.pack(">Bd", 0xCB, float(t))
+    size = bytes([0x80 | count]) if count < 16 else b"\xde" + count.to_bytes(2, "big") if count < 65536 else b"\xdf" + count.to_bytes(4, "big")
+    return b"\x83" + head + _key("mode") + _str(mode) + _key("bodies") + size
+
+
+def pack_frame_state(t, mode: str, names: list[bytes], states: list[bytes]) -> bytes:
+    """{"t" or "t_ns": t, "mode": mode, "bodies": {name: state message}} in msgpack.
+
+    names[k] is name_bytes() of the body whose pack_states_many() message is
+    states[k]. (The service assembles the same bytes with fastwire.pack_messages.)
+    """
+    parts = [frame_head(t, mode, len(states))]
+    for name, state in zip(names, states):
+        parts.append(name)
+        parts.append(state)
+    return b"".join(parts)
