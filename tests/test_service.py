@@ -324,3 +324,70 @@ def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
     assert any("/NN/%/%/posedot" in k for k in tokens)
     assert any("/MP/%/%/posedot/%posedot%r1%twist/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_" in k for k in tokens)
     sub.undeclare()
+
+
+def _frame_states(session, key="posedot/frame"):
+    got, lock = [], __import__("threading").Lock()
+
+    def on(sample):
+        with lock:
+            got.append(msgpack.unpackb(sample.payload.to_bytes()))
+
+    sub = session.declare_subscriber(key, on)
+    return sub, got
+
+
+def test_frames_in_frame_states_out_equal_per_body_states_and_core_batch(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]', "IMU": '{"f3": {"lever_arm": [0.1, 0.0, -0.02]}}'})
+    _sub, frames = _frame_states(client)
+    own = Collector(client, "posedot/f1/state")  # f2 and f3 have no subscriber of their own
+    time.sleep(0.3)
+    t, p, q = _poses(n=200)
+    for i in range(200):
+        bodies = {"f1": {"p": p[i].tolist(), "q": q[i].tolist()}, "f2": {"p": (p[i] + 1).tolist(), "q": q[i].tolist()},
+                  "f3": {"p": (p[i] - 1).tolist(), "q": q[i].tolist()}}
+        if i == 120:
+            bodies["f2"] = {"valid": False}  # tracking lost for one body of one frame
+        client.put("mocap/frame", msgpack.packb({"t": float(t[i]), "bodies": bodies}), encoding=MP)
+    wait_for(lambda: len(own.messages()) == 200 and sum(len(f["bodies"]) for f in frames) == 599, what="frame states")
+    assert all(f["mode"] == "causal" and set(f) == {"t", "mode", "bodies"} for f in frames)
+    assert [f["t"] for f in frames] == t.tolist()  # one message per frame, in order, t as carried
+    by_body = {b: [dict(f["bodies"][b], t=f["t"]) for f in frames if b in f["bodies"]] for b in ("f1", "f2", "f3")}
+    assert repr(by_body["f1"]) == repr(own.messages())  # the same state messages as on the body's own key (repr: NaN == NaN)
+    _check_against_batch(by_body["f1"], t, p, q, 0.1, "causal")
+    _check_against_batch(by_body["f3"], t, p - 1, q, 0.1, "causal")
+    keep = np.arange(200) != 120
+    f2 = by_body["f2"]
+    assert [m["t"] for m in f2] == t[keep].tolist()
+    ref = posedot.estimate(t, p + 1, q, window=0.1, mode="causal", valid=keep)
+    assert np.allclose([m["omega"] for m in f2], ref.omega[keep], rtol=0, atol=1e-9 * np.nanmax(np.abs(ref.omega)), equal_nan=True)
+    imu = posedot.VirtualImu([0.1, 0.0, -0.02]).measure(posedot.estimate(t, p - 1, q, window=0.1, mode="causal"))
+    got = np.array([m["imu"]["gyro"] for m in by_body["f3"]])
+    assert np.allclose(got, imu.gyro, rtol=0, atol=1e-9 * np.nanmax(np.abs(imu.gyro)), equal_nan=True)
+    (_, status), = get(client, "posedot/@status")[0]
+    assert status["config"]["frame_output"] == "posedot/frame"
+    assert {b: (s["received"], s["estimated"], s["published"]) for b, s in status["bodies"].items()} == {
+        "f1": (200, 200, 200), "f2": (200, 199, 199), "f3": (200, 200, 200)}
+
+
+def test_a_late_subscriber_to_a_body_gets_its_states(lab, monkeypatch):
+    import posedot_service.service as service_module
+
+    monkeypatch.setattr(service_module, "_MATCH_GRACE", 0.2)
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    t, p, q = _poses(n=300)
+
+    def send(rows):
+        for i in rows:
+            client.put("mocap/frame", msgpack.packb({"t": float(t[i]), "bodies": {"late": {"p": p[i].tolist(), "q": q[i].tolist()}}}), encoding=MP)
+
+    send(range(100))
+    wait_for(lambda: get(client, "posedot/late/state")[0], what="the first estimates")
+    time.sleep(0.4)  # past the grace period: nobody subscribes, nothing is put
+    send(range(100, 150))
+    wait_for(lambda: [m["t"] for _, m in get(client, "posedot/late/state")[0]] == [t[149]], what="frames up to 149 done")
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.5)
+    send(range(150, 300))
+    wait_for(lambda: len(out.messages("late")) == 150, what="estimates after subscribing")
+    assert [m["t"] for m in out.messages("late")] == t[150:].tolist()

@@ -35,6 +35,9 @@ _JSON = zenoh.Encoding.APPLICATION_JSON
 _EST_WIDTH = N_OUT + 1 + 7  # solved row, n, p, q
 _POSE_WIDTH = 8  # p, q, present
 _FOLD_EVERY = 0.05  # seconds between history folds (on their own thread)
+# A new publisher's matching status can read False until zenoh has exchanged interests
+# (clients behind a router): it is taken as matched for this long, and read after.
+_MATCH_GRACE = 2.0
 _CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
@@ -177,6 +180,7 @@ class Service:
         self._rate_count = np.zeros(cap, np.int64)
         self._rate_hz = np.zeros(cap)
         self._matched = np.zeros(cap, bool)  # someone subscribes to the body's own state key
+        self._grace: list = []  # (until, slot or None for the frame publisher) whose status is still assumed
         self._framed = np.zeros(cap, bool)  # it came in frames: its estimates go out in frame messages too
         self._frame_layouts: dict = {}
         self._has_imu = np.zeros(cap, bool)
@@ -217,8 +221,9 @@ class Service:
         frame_key = s.output.frame_key.replace("{prefix}", self.prefix)
         if frame_key:
             self._frame_pub = z.declare_publisher(frame_key, encoding=_MSGPACK, congestion_control=self._congestion())
-            self._frame_listener = self._frame_pub.declare_matching_listener(self._on_frame_matching)
-            self._frame_matched = self._frame_pub.matching_status.matching
+            self._frame_matched = True
+            self._grace.append((time.monotonic() + _MATCH_GRACE, None))
+            self._frame_listener = self._frame_pub.declare_matching_listener(self._on_matching(None))
         self._declared.append(z.liveliness().declare_token(f"{self.prefix}/@alive/{s.instance}"))
         if s.ros2.publish:
             self._ros_zid = str(z.info.zid())
@@ -271,8 +276,20 @@ class Service:
     def _on_ros_pose(self, sample: zenoh.Sample) -> None:
         self._enqueue((2, str(sample.key_expr), sample.payload.to_bytes(), "application/cdr", time.monotonic()))
 
-    def _on_frame_matching(self, status) -> None:
-        self._frame_matched = status.matching
+    def _on_matching(self, slot: int | None):
+        until = time.monotonic() + _MATCH_GRACE
+
+        def changed(status) -> None:
+            if time.monotonic() >= until:
+                self._set_matched(slot, status.matching)
+
+        return changed
+
+    def _set_matched(self, slot: int | None, matching: bool) -> None:
+        if slot is None:
+            self._frame_matched = matching
+        else:
+            self._matched[slot] = matching
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
@@ -322,8 +339,9 @@ class Service:
         slot = len(self._tracks)
         track = _Track(body, slot, imu, pub, wire.body_entry(body), wire.name_bytes(body))
         # no subscriber, no put: estimates of frames then cost only the frame message
-        track.matcher = pub.declare_matching_listener(lambda status: self._matched.__setitem__(slot, status.matching))
-        self._matched[slot] = pub.matching_status.matching
+        self._matched[slot] = True
+        self._grace.append((time.monotonic() + _MATCH_GRACE, slot))
+        track.matcher = pub.declare_matching_listener(self._on_matching(slot))
         self._rate_t0[slot] = time.monotonic()
         self._has_imu[slot] = imu is not None
         self._bytes.add(slot, track.name_key, track.tail)
@@ -465,6 +483,11 @@ class Service:
         return layout
 
     def _after_cycle(self, now: float) -> None:
+        if self._grace and self._grace[0][0] <= now:
+            while self._grace and self._grace[0][0] <= now:
+                _, slot = self._grace.pop(0)
+                pub = self._frame_pub if slot is None else self._by_slot[slot].publisher
+                self._set_matched(slot, pub.matching_status.matching)
         n = len(self._tracks)
         queued = self._queued_at[:n]
         done = queued > 0
