@@ -38,6 +38,7 @@ _FOLD_EVERY = 0.05  # seconds between history folds (on their own thread)
 # A new publisher's matching status can read False until zenoh has exchanged interests
 # (clients behind a router): it is taken as matched for this long, and read after.
 _MATCH_GRACE = 2.0
+_MATCH_POLL = 0.1  # seconds between reads of the matching status (about a new subscriber's delay)
 _CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
@@ -81,7 +82,6 @@ class _Track:
     publisher: object
     tail: bytes  # the msgpack "body" entry that ends each of its state messages
     name_key: bytes  # its name as a msgpack str: its key in frame state messages
-    matcher: object = None  # zenoh matching listener of the publisher
     ns: bool | None = None  # time type, fixed by its first pose
     poses: History | None = None
     estimates: dict = field(default_factory=dict)  # mode -> History
@@ -180,7 +180,8 @@ class Service:
         self._rate_count = np.zeros(cap, np.int64)
         self._rate_hz = np.zeros(cap)
         self._matched = np.zeros(cap, bool)  # someone subscribes to the body's own state key
-        self._grace: list = []  # (until, slot or None for the frame publisher) whose status is still assumed
+        self._grace: dict = {}  # slot (None: the frame publisher) -> until when it counts as matched
+        self._next_match_poll = 0.0
         self._framed = np.zeros(cap, bool)  # it came in frames: its estimates go out in frame messages too
         self._frame_layouts: dict = {}
         self._has_imu = np.zeros(cap, bool)
@@ -188,7 +189,6 @@ class Service:
         self._part = np.zeros(0, np.int64)
         self._frame_pub = None
         self._frame_matched = False
-        self._frame_listener = None
         template = s.input.key
         self._body_chunk = template.split("/").index("{body}")
         # rmw_zenoh: <domain>/<topic>/<type>/<type hash>; Humble sends TypeHashNotSupported
@@ -222,8 +222,7 @@ class Service:
         if frame_key:
             self._frame_pub = z.declare_publisher(frame_key, encoding=_MSGPACK, congestion_control=self._congestion())
             self._frame_matched = True
-            self._grace.append((time.monotonic() + _MATCH_GRACE, None))
-            self._frame_listener = self._frame_pub.declare_matching_listener(self._on_matching(None))
+            self._grace[None] = time.monotonic() + _MATCH_GRACE
         self._declared.append(z.liveliness().declare_token(f"{self.prefix}/@alive/{s.instance}"))
         if s.ros2.publish:
             self._ros_zid = str(z.info.zid())
@@ -246,10 +245,8 @@ class Service:
         for d in self._declared:
             d.undeclare()
         if self._frame_pub is not None:
-            self._frame_listener.undeclare()
             self._frame_pub.undeclare()
         for track in self._tracks.values():
-            track.matcher.undeclare()
             track.publisher.undeclare()
             for pub, token, _, _ in track.ros.values():
                 token.undeclare()
@@ -275,21 +272,6 @@ class Service:
 
     def _on_ros_pose(self, sample: zenoh.Sample) -> None:
         self._enqueue((2, str(sample.key_expr), sample.payload.to_bytes(), "application/cdr", time.monotonic()))
-
-    def _on_matching(self, slot: int | None):
-        until = time.monotonic() + _MATCH_GRACE
-
-        def changed(status) -> None:
-            if time.monotonic() >= until:
-                self._set_matched(slot, status.matching)
-
-        return changed
-
-    def _set_matched(self, slot: int | None, matching: bool) -> None:
-        if slot is None:
-            self._frame_matched = matching
-        else:
-            self._matched[slot] = matching
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
@@ -317,6 +299,22 @@ class Service:
             done = time.monotonic()
             self._latency.extend(done - item[4] for item in items)
 
+    def _poll_matching(self, now: float) -> None:
+        """Reads whether anyone subscribes to each state key (zenoh's matching status, ~1 µs a key).
+
+        Polled, not listened to: a matching listener costs ~0.2 ms to declare, a stall
+        when many bodies appear at once.
+        """
+        self._next_match_poll = now + _MATCH_POLL
+        for slot, until in list(self._grace.items()):
+            if now >= until:
+                del self._grace[slot]
+        for track in list(self._by_slot):  # a copy: the worker may add bodies meanwhile
+            if track.slot not in self._grace:
+                self._matched[track.slot] = track.publisher.matching_status.matching
+        if self._frame_pub is not None and None not in self._grace:
+            self._frame_matched = self._frame_pub.matching_status.matching
+
     def _congestion(self):
         return zenoh.CongestionControl.BLOCK if self.settings.output.congestion_control == "block" else zenoh.CongestionControl.DROP
 
@@ -340,8 +338,7 @@ class Service:
         track = _Track(body, slot, imu, pub, wire.body_entry(body), wire.name_bytes(body))
         # no subscriber, no put: estimates of frames then cost only the frame message
         self._matched[slot] = True
-        self._grace.append((time.monotonic() + _MATCH_GRACE, slot))
-        track.matcher = pub.declare_matching_listener(self._on_matching(slot))
+        self._grace[slot] = time.monotonic() + _MATCH_GRACE
         self._rate_t0[slot] = time.monotonic()
         self._has_imu[slot] = imu is not None
         self._bytes.add(slot, track.name_key, track.tail)
@@ -483,11 +480,6 @@ class Service:
         return layout
 
     def _after_cycle(self, now: float) -> None:
-        if self._grace and self._grace[0][0] <= now:
-            while self._grace and self._grace[0][0] <= now:
-                _, slot = self._grace.pop(0)
-                pub = self._frame_pub if slot is None else self._by_slot[slot].publisher
-                self._set_matched(slot, pub.matching_status.matching)
         n = len(self._tracks)
         queued = self._queued_at[:n]
         done = queued > 0
@@ -519,6 +511,13 @@ class Service:
 
     def _account(self, slots, t, P, Q, valid, codes) -> None:
         """Rejections per body and reason; the accepted poses (and dropouts) into the raw history."""
+        if valid.all() and not codes.any():  # the usual cycle: every pose accepted
+            rows = np.empty((len(t), _POSE_WIDTH))
+            rows[:, :3] = P
+            rows[:, 3:7] = Q / np.sqrt((Q * Q).sum(axis=1))[:, None]
+            rows[:, 7] = 1.0
+            self._pose_chunks.append((slots, t, rows))
+            return
         norm = np.linalg.norm(Q, axis=1)
         by_slot = self._by_slot
         for i in np.flatnonzero(codes):
@@ -574,10 +573,13 @@ class Service:
         Rows are packed in time order, so that a frame's entries are adjacent;
         self._part[row] says which (flat, at) holds the row.
         """
+        b = self._bytes
         self._part = part = np.zeros(len(est), np.int64)
+        if not self._has_imu.any():  # one layout for all
+            if len(rows) == len(est) and len(est) > 1 and (est.t[1:] >= est.t[:-1]).all():
+                return [wire.pack_state_messages(est, rows, slots, b.table, b.name_at, b.tail_at)]
         with_imu = self._has_imu[slots[rows]]
         by_time = lambda idx: idx[np.argsort(est.t[idx], kind="stable")]  # noqa: E731
-        b = self._bytes
         out = []
         plain = rows[~with_imu]
         if len(plain):
@@ -653,10 +655,12 @@ class Service:
                 entry[0].put(payload, attachment=ros2.attachment(entry[3], now_ns, entry[2]))
 
     def _folder(self) -> None:
-        """Folds the worker's chunks into the histories, off the worker's thread."""
+        """Folds the worker's chunks into the histories, off the worker's thread; polls matching status."""
         while self._running.is_set():
             time.sleep(_FOLD_EVERY)
             self._fold_pending()
+            if time.monotonic() >= self._next_match_poll:
+                self._poll_matching(time.monotonic())
 
     def _fold_pending(self) -> None:
         with self._lock:  # take the chunks, and the history lock before anyone else can: order kept
@@ -881,7 +885,12 @@ def _warm_up() -> None:
             _, est, _ = engine.push(np.zeros(40, np.int64), keys, p, q)
             engine.flush()
             wire.pack_states_many(est, [wire.body_entry("warm-up")] * len(est))
+            # the argument types of the service's own calls (a writable table), or numba loads another signature later
+            names = _SlotBytes(1)
+            names.add(0, wire.name_bytes("w"), wire.body_entry("w"))
+            wire.pack_state_messages(est, np.arange(len(est)), np.zeros(len(est), np.int64), names.table, names.name_at, names.tail_at)
             posedot.estimate(keys, p, q, mode=mode)
+    fastwire.parse_frame(wire.dumps({"t": 0.0, "bodies": {"w": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}}}))
 
 
 def _key_to_s(keys):

@@ -345,7 +345,7 @@ def pack_messages(template, f_off, i_off, valid_at, floats, ints, valid, order, 
     picked = slots[order]
     flat = np.empty(len(order) * len(template) + int(name_at[picked, 1].sum()) + int(tail_at[picked, 1].sum()), np.uint8)
     at = np.full((len(slots), 3), -1, np.int64)
-    _pack_messages(template, f_off.astype(np.int64), i_off.astype(np.int64), valid_at,
+    _pack_messages(template, np.asarray(f_off, np.int64), np.asarray(i_off, np.int64), valid_at,
                    np.ascontiguousarray(floats, np.float64).view(np.uint64), np.ascontiguousarray(ints, np.int64),
                    np.asarray(valid, np.bool_), order, slots, table, name_at, tail_at, flat, at)
     return flat, at

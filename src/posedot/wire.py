@@ -283,7 +283,7 @@ def _layout(ns: bool, mode: str, with_imu: bool):
             add(_key(name) + b"\x93")
             for _ in range(3):
                 add_float()
-    out = (np.frombuffer(b"".join(parts), dtype=np.uint8), np.array(floats), np.array(ints), valid_at)
+    out = (np.frombuffer(b"".join(parts), dtype=np.uint8), np.array(floats, np.int64), np.array(ints, np.int64), valid_at)
     _LAYOUTS[key] = out
     return out
 
