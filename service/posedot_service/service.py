@@ -186,7 +186,6 @@ class Service:
         self._frame_layouts: dict = {}
         self._has_imu = np.zeros(cap, bool)
         self._bytes = _SlotBytes(cap)
-        self._part = np.zeros(0, np.int64)
         self._frame_pub = None
         self._frame_matched = False
         template = s.input.key
@@ -544,17 +543,17 @@ class Service:
         framed = self._framed[slots] & self._frame_matched
         sent = own | framed
         if sent.any():
-            parts = self._messages(est, slots, np.flatnonzero(sent))
+            parts, part = self._messages(est, slots, np.flatnonzero(sent))
             stamp = self.session.new_timestamp if self._stamp else None
             for i in np.flatnonzero(own).tolist():
-                flat, at = parts[self._part[i]]
+                flat, at = parts[part[i]]
                 payload = flat[at[i, 1] : at[i, 2]].tobytes()
                 if stamp is None:
                     by_slot[slots[i]].publisher.put(payload)
                 else:
                     by_slot[slots[i]].publisher.put(payload, timestamp=stamp())
             if framed.any():
-                self._publish_frames(mode, est, np.flatnonzero(framed), parts, stamp)
+                self._publish_frames(mode, est, np.flatnonzero(framed), parts, part, stamp)
             np.add.at(self._published, slots[sent], 1)
         table = np.empty((m, _EST_WIDTH))  # built here, a little per cycle, so folds stay short
         for j, name in enumerate(OUTPUTS):
@@ -567,17 +566,17 @@ class Service:
         if self.settings.ros2.publish and mode == self.settings.estimator.modes[0]:
             self._publish_ros([by_slot[b] for b in slots.tolist()], est)
 
-    def _messages(self, est, slots, rows: np.ndarray) -> list:
-        """rows' frame entries and messages: [(flat, at)] per layout, see fastwire.pack_messages.
+    def _messages(self, est, slots, rows: np.ndarray):
+        """rows' frame entries and messages: ([(flat, at)] per layout, see fastwire.pack_messages; part).
 
         Rows are packed in time order, so that a frame's entries are adjacent;
-        self._part[row] says which (flat, at) holds the row.
+        part[row] says which (flat, at) holds the row.
         """
         b = self._bytes
-        self._part = part = np.zeros(len(est), np.int64)
+        part = np.zeros(len(est), np.int64)
         if not self._has_imu.any():  # one layout for all
             if len(rows) == len(est) and len(est) > 1 and (est.t[1:] >= est.t[:-1]).all():
-                return [wire.pack_state_messages(est, rows, slots, b.table, b.name_at, b.tail_at)]
+                return [wire.pack_state_messages(est, rows, slots, b.table, b.name_at, b.tail_at)], part
         with_imu = self._has_imu[slots[rows]]
         by_time = lambda idx: idx[np.argsort(est.t[idx], kind="stable")]  # noqa: E731
         out = []
@@ -593,15 +592,14 @@ class Service:
             full[idx] = at
             part[idx] = len(out)
             out.append((flat, full))
-        return out
+        return out, part
 
-    def _publish_frames(self, mode: str, est, rows: np.ndarray, parts: list, stamp) -> None:
+    def _publish_frames(self, mode: str, est, rows: np.ndarray, parts: list, part: np.ndarray, stamp) -> None:
         """One frame state message per time among rows: the bodies a frame brought, estimated together."""
         t = est.t[rows]
         order = np.argsort(t, kind="stable")
         rows, t = rows[order], t[order]
         cuts = np.flatnonzero(t[1:] != t[:-1]) + 1
-        part = self._part
         for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), len(rows)]):
             head = wire.frame_head(t[a].item(), mode, b - a)
             group = rows[a:b]
