@@ -81,7 +81,6 @@ class _Track:
     imu: posedot.VirtualImu | None
     publisher: object
     tail: bytes  # the msgpack "body" entry that ends each of its state messages
-    name_key: bytes  # its name as a msgpack str: its key in frame state messages
     ns: bool | None = None  # time type, fixed by its first pose
     poses: History | None = None
     estimates: dict = field(default_factory=dict)  # mode -> History
@@ -334,13 +333,13 @@ class Service:
         imu = posedot.VirtualImu(imu_cfg.lever_arm, imu_cfg.orientation, imu_cfg.gravity) if imu_cfg else None
         pub = self.session.declare_publisher(f"{self.prefix}/{body}/state", encoding=_MSGPACK, congestion_control=self._congestion())
         slot = len(self._tracks)
-        track = _Track(body, slot, imu, pub, wire.body_entry(body), wire.name_bytes(body))
+        track = _Track(body, slot, imu, pub, wire.body_entry(body))
         # no subscriber, no put: estimates of frames then cost only the frame message
         self._matched[slot] = True
         self._grace[slot] = time.monotonic() + _MATCH_GRACE
         self._rate_t0[slot] = time.monotonic()
         self._has_imu[slot] = imu is not None
-        self._bytes.add(slot, track.name_key, track.tail)
+        self._bytes.add(slot, wire.name_bytes(body), track.tail)
         if s.ros2.publish:
             self._declare_ros(track)
         self._tracks[body] = track
