@@ -101,6 +101,54 @@ class _FrameLayout:
     mismatched: list  # tracks whose time type is not the frame's
 
 
+class _InputQueue:
+    """The bounded FIFO from zenoh's callbacks to the worker.
+
+    A put is a deque append (no lock), so a callback holds the GIL as briefly as
+    possible; the event is touched only when the worker found the queue empty and
+    waits. The bound is checked before appending: concurrent callbacks can pass it
+    by one each.
+    """
+
+    def __init__(self, size: int, block: bool, block_timeout: float):
+        self._items: deque = deque()
+        self.size, self._block, self._timeout = size, block, block_timeout
+        self._ready = threading.Event()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def put(self, item) -> bool:
+        """False: full (after waiting up to block_timeout under the block policy)."""
+        items = self._items
+        if len(items) >= self.size:
+            if not self._block:
+                return False
+            deadline = time.monotonic() + self._timeout
+            while len(items) >= self.size:
+                if time.monotonic() >= deadline:
+                    return False
+                time.sleep(0.0005)
+        items.append(item)  # before the check below: the worker then sees the item or the event
+        if not self._ready.is_set():
+            self._ready.set()
+        return True
+
+    def get_batch(self, max_bytes: int, timeout: float) -> list:
+        """Items in arrival order, payloads up to about max_bytes; waits up to timeout for the first."""
+        items = self._items
+        if not items:
+            self._ready.clear()
+            if not items:
+                self._ready.wait(timeout)
+        out, size = [], 0
+        while items and size < max_bytes:
+            item = items.popleft()
+            out.append(item)
+            size += len(item[2])
+        return out
+
+
 class _SlotBytes:
     """Each body slot's name (msgpack str) and state tail ("body": name), in one array for fastwire."""
 
@@ -151,7 +199,7 @@ class Service:
         self._stamp = not stamped_by_zenoh  # otherwise each put gets a timestamp here
         s = settings
         self.prefix = s.output.prefix
-        self._queue: queue.Queue = queue.Queue(maxsize=s.queue.size)
+        self._queue = _InputQueue(s.queue.size, s.queue.policy == "block", s.queue.block_timeout)
         self._queries: queue.Queue = queue.Queue(maxsize=1024)
         self._lock = threading.Lock()  # body state and engines (the worker)
         self._hist_lock = threading.Lock()  # the bodies' histories (the folder, queries); taken after _lock
@@ -253,13 +301,7 @@ class Service:
 
     # -- zenoh callbacks: enqueue only -------------------------------------------
     def _enqueue(self, item) -> None:
-        q = self._queue
-        try:
-            if self.settings.queue.policy == "block":
-                q.put(item, timeout=self.settings.queue.block_timeout)
-            else:
-                q.put_nowait(item)
-        except queue.Full:
+        if not self._queue.put(item):
             self.counters["dropped_queue"] += 1
 
     def _on_pose(self, sample: zenoh.Sample) -> None:
@@ -280,18 +322,10 @@ class Service:
     # -- estimation worker ----------------------------------------------------------
     def _work(self) -> None:
         q = self._queue
-        while self._running.is_set() or not q.empty():
-            try:
-                items = [q.get(timeout=0.05)]
-            except queue.Empty:
+        while self._running.is_set() or len(q):
+            items = q.get_batch(_CYCLE_BYTES, timeout=0.05)  # bounded cycles: a backlog is worked off in steps
+            if not items:
                 continue
-            size = len(items[0][2])
-            while size < _CYCLE_BYTES:  # bounded cycles: a backlog is worked off in steps
-                try:
-                    items.append(q.get_nowait())
-                except queue.Empty:
-                    break
-                size += len(items[-1][2])
             with self._lock:
                 self._cycle(items)
             done = time.monotonic()
@@ -844,7 +878,7 @@ class Service:
                 "history_s": s.history.duration,
                 "queue": {"size": s.queue.size, "policy": s.queue.policy},
             },
-            "queue": {"depth": self._queue.qsize(), "dropped": self.counters["dropped_queue"]},
+            "queue": {"depth": len(self._queue), "dropped": self.counters["dropped_queue"]},
             "processing_latency_ms": _percentiles(lat),
             "counters": dict(self.counters),
             "bodies": bodies,
