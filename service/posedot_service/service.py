@@ -232,6 +232,7 @@ class Service:
         self._framed = np.zeros(cap, bool)  # it came in frames: its estimates go out in frame messages too
         self._frame_layouts: dict = {}
         self._has_imu = np.zeros(cap, bool)
+        self._any_imu = False
         self._bytes = _SlotBytes(cap)
         self._frame_pub = None
         self._frame_matched = False
@@ -373,6 +374,7 @@ class Service:
         self._grace[slot] = time.monotonic() + _MATCH_GRACE
         self._rate_t0[slot] = time.monotonic()
         self._has_imu[slot] = imu is not None
+        self._any_imu |= imu is not None
         self._bytes.add(slot, wire.name_bytes(body), track.tail)
         if s.ros2.publish:
             self._declare_ros(track)
@@ -571,7 +573,8 @@ class Service:
         if m == 0:
             return
         by_slot = self._by_slot
-        np.add.at(self._estimated, slots, 1)
+        cap = len(self._estimated)
+        self._estimated += np.bincount(slots, minlength=cap)  # np.add.at costs ~9 µs a call
         own = self._matched[slots]
         framed = self._framed[slots] & self._frame_matched
         sent = own | framed
@@ -587,7 +590,7 @@ class Service:
                     by_slot[slots[i]].publisher.put(payload, timestamp=stamp())
             if framed.any():
                 self._publish_frames(mode, est, np.flatnonzero(framed), parts, part, stamp)
-            np.add.at(self._published, slots[sent], 1)
+            self._published += np.bincount(slots[sent], minlength=cap)
         table = np.empty((m, _EST_WIDTH))  # built here, a little per cycle, so folds stay short
         for j, name in enumerate(OUTPUTS):
             table[:, 3 * j : 3 * j + 3] = getattr(est, name)
@@ -607,7 +610,7 @@ class Service:
         """
         b = self._bytes
         part = np.zeros(len(est), np.int64)
-        if not self._has_imu.any():  # one layout for all
+        if not self._any_imu:  # one layout for all
             if len(rows) == len(est) and len(est) > 1 and (est.t[1:] >= est.t[:-1]).all():
                 return [wire.pack_state_messages(est, rows, slots, b.table, b.name_at, b.tail_at)], part
         with_imu = self._has_imu[slots[rows]]

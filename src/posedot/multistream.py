@@ -281,7 +281,10 @@ class MultiStreamingEstimator:
             if first >= n:
                 break
             self._grow()
-        body, key, xx, sums, delta, count = (np.concatenate(c) for c in zip(*parts))
+        if len(parts) == 1:
+            body, key, xx, sums, delta, count = parts[0]
+        else:
+            body, key, xx, sums, delta, count = (np.concatenate(c) for c in zip(*parts))
         rows = np.empty((len(key), N_OUT))
         if len(key):
             solve_windows(sums, delta, np.ascontiguousarray(xx[:, 3:]), self._h, self.min_samples, rows)
