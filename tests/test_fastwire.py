@@ -114,3 +114,45 @@ def test_packed_state_messages_equal_the_reference_dicts(ns, with_imu):
     names = [wire.name_bytes("body-1")] * 3
     frame = msgpack.unpackb(wire.pack_frame_state(est.t[5].item(), est.mode, names[:1], wire.pack_states_many(est.take(slice(5, 6)), [wire.body_entry("body-1")], None if imu is None else type(imu)(imu.accel[5:6], imu.gyro[5:6]))))
     assert repr(frame["bodies"]["body-1"]) == repr(ref[5]) and frame[("t_ns" if ns else "t")] == est.t[5].item()
+
+
+canonical_pose = st.tuples(canonical_time, canonical_body).map(lambda tb: {**tb[0], **tb[1]})
+odd_pose = st.dictionaries(st.sampled_from(["t", "t_ns", "p", "q", "valid", "x"]), odd_value, max_size=5)
+
+
+def _generic_pose(payload: bytes):
+    try:
+        return wire.decode_poses(wire.loads(payload, wire.MSGPACK))
+    except InvalidPose as exc:
+        return exc
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.one_of(canonical_pose, odd_pose), st.booleans()), min_size=1, max_size=8))
+def test_pose_messages_read_in_one_pass_as_the_generic_decoder_reads_each(messages):
+    payloads = [msgpack.packb(m, use_bin_type=True, use_single_float=single) for m, single in messages]
+    ok, ns, t_f, t_i, P, Q, valid = fastwire.parse_poses(payloads)
+    for i, payload in enumerate(payloads):
+        generic = _generic_pose(payload)
+        if not ok[i]:
+            continue
+        assert not isinstance(generic, InvalidPose) and len(generic) == 1, generic
+        t, p, q, v = generic[0]
+        assert (int(t_i[i]) if ns[i] else float(t_f[i])) == t and type(t) is (int if ns[i] else float)
+        assert bool(valid[i]) == v
+        if v:
+            assert all(_same_number(a, float(b)) for a, b in zip(P[i], p))
+            assert all(_same_number(a, float(b)) for a, b in zip(Q[i], q))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(canonical_pose, min_size=1, max_size=5))
+def test_plain_pose_messages_take_the_fast_path(messages):
+    assert fastwire.parse_poses([msgpack.packb(m) for m in messages])[0].all()
+
+
+def test_a_truncated_pose_message_is_declined_and_spares_its_neighbours():
+    good = msgpack.packb({"t": 1.0, "p": [1.0, 2.0, 3.0], "q": [1.0, 0.0, 0.0, 0.0]})
+    for k in range(len(good)):
+        ok = fastwire.parse_poses([good, good[:k], good])[0]
+        assert ok.tolist() == [True, False, True]

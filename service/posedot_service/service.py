@@ -388,11 +388,29 @@ class Service:
         chunks: dict = {False: [], True: []}  # per time type: (slots, t, P, Q, valid) arrays, in arrival order
         cols = {False: _Columns(), True: _Columns()}  # rows decoded one by one, not yet in chunks
         xyzw = self.settings.input.quat_order == "xyzw"
-        for kind, key, payload, encoding, queued_at in items:
+        plain = [k for k, item in enumerate(items) if item[0] == 0 and not wire.is_json(item[3])]
+        if plain:  # single-pose msgpack messages, read in one compiled pass
+            ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = fastwire.parse_poses([items[k][2] for k in plain])
+            if xyzw:
+                p_Q = p_Q[:, [3, 0, 1, 2]]
+            row_of = dict(zip(plain, range(len(plain))))
+        for k, (kind, key, payload, encoding, queued_at) in enumerate(items):
             if kind == 1 and not wire.is_json(encoding):
                 fast = fastwire.parse_frame(payload)
                 if fast is not None and self._fast_frame(fast, queued_at, chunks, cols, xyzw):
                     continue
+            elif kind == 0 and plain and (j := row_of.get(k)) is not None and ok[j]:
+                track = self._track(key.split("/")[self._body_chunk])
+                if track is None:
+                    continue
+                self._received[track.slot] += 1
+                self._queued_at[track.slot] = queued_at
+                ns = bool(p_ns[j])
+                t = int(p_ti[j]) if ns else float(p_tf[j])
+                if self._same_time_type(track, ns, t):
+                    valid = bool(p_valid[j])
+                    cols[ns].add(track.slot, t, p_P[j] if valid else _NO_P, p_Q[j] if valid else _NO_Q, valid)
+                continue
             body = key.split("/")[self._body_chunk if kind == 0 else self._ros_body_chunk] if kind != 1 else None
             try:
                 if kind == 2:  # ROS 2 PoseStamped in CDR: stamp from the header, quaternion made wxyz

@@ -175,6 +175,57 @@ def _vector(buf, pos, out, i):
     return pos
 
 
+@njit(cache=True, inline="always")
+def _time(buf, pos, key):
+    """The value of a "t" or "t_ns" key: (position after or -1, ns, t_f, t_i)."""
+    if key == _T:
+        t_f, kind, pos = _number(buf, pos)
+        return (pos if kind >= 0 else -1), False, t_f, np.int64(0)
+    t_i, ok, pos = _int64(buf, pos)
+    return (pos if ok else -1), True, 0.0, t_i
+
+
+@njit(cache=True)
+def _pose_map(buf, pos, fields, P, Q, i, with_time):
+    """The entries of a pose map ({p, q, valid} and, with_time, t or t_ns) into P[i], Q[i].
+
+    Returns (position after or -1, valid, has_t, ns, t_f, t_i). A dropout
+    (valid false) gets the identity pose.
+    """
+    got_p = got_q = has_t = ns = False
+    t_f = 0.0
+    t_i = np.int64(0)
+    flag = 2  # valid absent
+    for _ in range(fields):
+        a, b, pos = _str(buf, pos)
+        if a < 0:
+            return -1, False, False, False, 0.0, np.int64(0)
+        key = _key(buf, a, b)
+        if key == _P and not got_p:
+            pos = _vector(buf, pos, P, i)
+            got_p = True
+        elif key == _Q and not got_q:
+            pos = _vector(buf, pos, Q, i)
+            got_q = True
+        elif key == _VALID and flag == 2 and pos < len(buf) and (buf[pos] == 0xC2 or buf[pos] == 0xC3):
+            flag = 1 if buf[pos] == 0xC3 else 0
+            pos += 1
+        elif with_time and (key == _T or key == _T_NS) and not has_t:  # both: the generic decoder decides
+            has_t = True
+            pos, ns, t_f, t_i = _time(buf, pos, key)
+        else:
+            return -1, False, False, False, 0.0, np.int64(0)
+        if pos < 0:
+            return -1, False, False, False, 0.0, np.int64(0)
+    if flag == 0:
+        P[i, :] = 0.0
+        Q[i, :] = 0.0
+        Q[i, 0] = 1.0
+    elif not (got_p and got_q):
+        return -1, False, False, False, 0.0, np.int64(0)
+    return pos, flag != 0, has_t, ns, t_f, t_i
+
+
 @njit(cache=True)
 def _parse_frame(buf):
     empty = np.empty(0, np.uint8)
@@ -200,15 +251,9 @@ def _parse_frame(buf):
             if has_t:
                 return none  # both t and t_ns: the generic decoder decides
             has_t = True
-            if key == _T:
-                t_f, kind, pos = _number(buf, pos)
-                if kind < 0:
-                    return none
-            else:
-                ns = True
-                t_i, ok, pos = _int64(buf, pos)
-                if not ok:
-                    return none
+            pos, ns, t_f, t_i = _time(buf, pos, key)
+            if pos < 0:
+                return none
         elif key == _BODIES:
             if n >= 0:
                 return none
@@ -232,32 +277,8 @@ def _parse_frame(buf):
                 fields, pos = _length(buf, pos, 0x80, 0x0F, 0xDE, 0xDF)
                 if fields < 0:
                     return none
-                got_p = got_q = False
-                flag = 2  # absent
-                for _ in range(fields):
-                    a, b, pos = _str(buf, pos)
-                    if a < 0:
-                        return none
-                    key = _key(buf, a, b)
-                    if key == _P and not got_p:
-                        pos = _vector(buf, pos, P, i)
-                        got_p = True
-                    elif key == _Q and not got_q:
-                        pos = _vector(buf, pos, Q, i)
-                        got_q = True
-                    elif key == _VALID and flag == 2 and pos < len(buf) and (buf[pos] == 0xC2 or buf[pos] == 0xC3):
-                        flag = 1 if buf[pos] == 0xC3 else 0
-                        pos += 1
-                    else:
-                        return none
-                    if pos < 0:
-                        return none
-                valid[i] = flag != 0
-                if flag == 0:
-                    P[i, :] = 0.0
-                    Q[i, :] = 0.0
-                    Q[i, 0] = 1.0
-                elif not (got_p and got_q):
+                pos, valid[i], _, _, _, _ = _pose_map(buf, pos, fields, P, Q, i, False)
+                if pos < 0:
                     return none
             names = names[:w].copy()
         else:
@@ -265,6 +286,34 @@ def _parse_frame(buf):
     if not has_t or n < 0 or pos != len(buf):
         return none
     return 0, ns, t_f, t_i, n, names, P, Q, valid
+
+
+@njit(cache=True)
+def _parse_poses(buf, bounds, ok, ns, t_f, t_i, P, Q, valid):
+    for i in range(len(ok)):
+        one = buf[bounds[i] : bounds[i + 1]]
+        fields, pos = _length(one, 0, 0x80, 0x0F, 0xDE, 0xDF)
+        ok[i] = False
+        if fields < 0:
+            continue
+        pos, valid[i], has_t, ns[i], t_f[i], t_i[i] = _pose_map(one, pos, fields, P, Q, i, True)
+        ok[i] = pos == len(one) and has_t
+
+
+def parse_poses(payloads: list[bytes]):
+    """Single-pose msgpack messages -> (ok, ns, t_f, t_i, P, Q, valid), one row each.
+
+    Where ok is False, the message is not a plain {t or t_ns, p, q[, valid]}
+    map (a batch, say, or a broken one): decode it the generic way. Rows with
+    valid False hold the identity pose.
+    """
+    n = len(payloads)
+    bounds = np.zeros(n + 1, np.int64)
+    np.cumsum([len(x) for x in payloads], out=bounds[1:])
+    out = (np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n), np.empty(n, np.int64),
+           np.empty((n, 3)), np.empty((n, 4)), np.empty(n, np.bool_))
+    _parse_poses(np.frombuffer(b"".join(payloads), np.uint8), bounds, *out)
+    return out
 
 
 def parse_frame(payload: bytes):
