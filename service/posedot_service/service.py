@@ -26,7 +26,7 @@ from posedot.multistream import MultiStreamingEstimator, rejection
 from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
 
 from .config import Settings
-from .history import History
+from .history import Histories
 from .timerange import TimeRange, parse_range, parse_time
 
 log = logging.getLogger("posedot.service")
@@ -36,8 +36,9 @@ _EST_WIDTH = N_OUT + 1 + 7  # solved row, n, p, q
 _POSE_WIDTH = 8  # p, q, present
 _FOLD_EVERY = 0.05  # seconds between history folds (on their own thread)
 # A new publisher's matching status can read False until zenoh has exchanged interests
-# (clients behind a router): it is taken as matched for this long, and read after.
-_MATCH_GRACE = 2.0
+# with the network (about one round trip to the router; 0.2-0.8 ms on loopback): it is
+# taken as matched until it first reads True, or for this long.
+_MATCH_GRACE = 0.5
 _MATCH_POLL = 0.1  # seconds between reads of the matching status (about a new subscriber's delay)
 _CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
@@ -82,10 +83,7 @@ class _Track:
     publisher: object
     tail: bytes  # the msgpack "body" entry that ends each of its state messages
     ns: bool | None = None  # time type, fixed by its first pose
-    poses: History | None = None
-    estimates: dict = field(default_factory=dict)  # mode -> History
     rejected: dict = field(default_factory=lambda: defaultdict(int))
-    last_t: object = None
     ros: dict = field(default_factory=dict)  # ROS 2 message type -> [publisher, token, gid, sequence]
 
 
@@ -208,6 +206,8 @@ class Service:
         self._engines: dict = {}  # (mode, ns) -> MultiStreamingEstimator over every body's slot
         self._pose_chunks: list = []  # accepted poses not yet folded into the bodies' histories
         self._est_chunks: dict = {}  # mode -> estimates not yet folded
+        self._pose_history: dict = {}  # ns -> Histories of every body's raw poses (and dropouts)
+        self._est_history: dict = {}  # (mode, ns) -> Histories of every body's estimates
         self._log = _RateLimitedLog()
         self._subscribers: list = []
         self._declared: list = []
@@ -339,14 +339,25 @@ class Service:
         when many bodies appear at once.
         """
         self._next_match_poll = now + _MATCH_POLL
-        for slot, until in list(self._grace.items()):
-            if now >= until:
-                del self._grace[slot]
         for track in list(self._by_slot):  # a copy: the worker may add bodies meanwhile
-            if track.slot not in self._grace:
-                self._matched[track.slot] = track.publisher.matching_status.matching
-        if self._frame_pub is not None and None not in self._grace:
-            self._frame_matched = self._frame_pub.matching_status.matching
+            matching = track.publisher.matching_status.matching
+            if self._in_grace(track.slot, matching, now):
+                continue
+            self._matched[track.slot] = matching
+        if self._frame_pub is not None:
+            matching = self._frame_pub.matching_status.matching
+            if not self._in_grace(None, matching, now):
+                self._frame_matched = matching
+
+    def _in_grace(self, slot, matching: bool, now: float) -> bool:
+        """Whether a publisher still counts as matched whatever its status (which turned True ends it)."""
+        until = self._grace.get(slot)
+        if until is None:
+            return False
+        if matching or now >= until:
+            del self._grace[slot]
+            return False
+        return True
 
     def _congestion(self):
         return zenoh.CongestionControl.BLOCK if self.settings.output.congestion_control == "block" else zenoh.CongestionControl.DROP
@@ -545,13 +556,17 @@ class Service:
             self._rate_count[idx] = self._received[idx]
 
     def _engine(self, mode: str, ns: bool) -> MultiStreamingEstimator:
+        """The estimator of a mode and time type, with a slot for every body tracked so far."""
         engine = self._engines.get((mode, ns))
+        bodies = len(self._by_slot)
         if engine is None:
             e = self.settings.estimator
             engine = self._engines[(mode, ns)] = MultiStreamingEstimator(
-                self.settings.history.max_bodies, window=e.window, mode=mode, ns=ns,
+                max(8, bodies), window=e.window, mode=mode, ns=ns,
                 quat_order="wxyz", max_gap=e.max_gap, min_samples=e.min_samples,
             )
+        elif engine.slots < bodies:  # grown with the bodies, not sized for max_bodies: growing copies every slot
+            engine.add_slots(max(bodies, 2 * engine.slots) - engine.slots)
         return engine
 
     def _estimate(self, slots, t, P, Q, valid) -> None:
@@ -725,25 +740,20 @@ class Service:
             self._hist_lock.release()
 
     def _fold(self, pose_chunks: list, est_chunks: dict) -> None:
-        """Move poses and estimates of past cycles into each body's bounded history (under _hist_lock)."""
-        s = self.settings.history
-        by_slot = self._by_slot
-        if pose_chunks:
-            for slot, keys, rows, pick in _split_by_slot(pose_chunks):
-                track = by_slot[slot]
-                if track.poses is None:
-                    track.poses = History(_POSE_WIDTH, s.duration, s.max_samples, ns=track.ns)
-                track.poses.append(keys, rows, pick)
-                track.last_t = keys[pick[-1]].item()
+        """Move poses and estimates of past cycles into the bodies' bounded histories (under _hist_lock)."""
+        for slots, keys, rows in pose_chunks:
+            self._history(self._pose_history, keys.dtype.kind == "i", _POSE_WIDTH).append(slots, keys, rows)
         for mode, chunks in est_chunks.items():
-            if not chunks:
-                continue
-            for slot, keys, rows, pick in _split_by_slot(chunks):
-                track = by_slot[slot]
-                hist = track.estimates.get(mode)
-                if hist is None:
-                    hist = track.estimates[mode] = History(_EST_WIDTH, s.duration, s.max_samples, ns=track.ns)
-                hist.append(keys, rows, pick)
+            for slots, keys, rows in chunks:
+                self._history(self._est_history, (mode, keys.dtype.kind == "i"), _EST_WIDTH).append(slots, keys, rows)
+
+    def _history(self, tables: dict, key, width: int) -> Histories:
+        table = tables.get(key)
+        if table is None:
+            s = self.settings.history
+            ns = key if isinstance(key, bool) else key[1]
+            table = tables[key] = Histories(width, s.duration, s.max_samples, ns=ns)
+        return table
 
     # -- queries ------------------------------------------------------------------------
     def _answer(self) -> None:
@@ -803,22 +813,22 @@ class Service:
             query.reply(k, payload, encoding=_MSGPACK)
 
     def _snapshot(self, track: _Track, what: str, opts: "_QueryOptions"):
-        """Copy what a query needs out of the shared state (under the lock)."""
+        """Copy what a query needs out of the histories (under _hist_lock)."""
+        slot = track.slot
         if what == "state":
             mode = opts.mode or self.settings.estimator.modes[0]
-            hist = track.estimates.get(mode)
-            if hist is None or len(hist) == 0:
+            hist = self._est_history.get((mode, track.ns))
+            if hist is None or hist.count(slot) == 0:
                 return None
-            if opts.time is None:
-                sl = slice(len(hist) - 1, len(hist))
-            else:
-                sl = hist.select(opts.time)
-            return ("state", hist.keys()[sl].copy(), hist.rows()[sl].copy(), mode)
-        if track.poses is None or len(track.poses) == 0:
+            n = hist.count(slot)
+            sl = slice(n - 1, n) if opts.time is None else hist.select(slot, opts.time)
+            return ("state", hist.keys(slot)[sl].copy(), hist.rows(slot)[sl].copy(), mode)
+        poses = self._pose_history.get(track.ns)
+        if poses is None or poses.count(slot) == 0:
             return None
         if what == "pose":
-            sl = slice(None) if opts.time is None else track.poses.select(opts.time)
-            return ("pose", track.poses.keys()[sl].copy(), track.poses.rows()[sl].copy(), None)
+            sl = slice(None) if opts.time is None else poses.select(slot, opts.time)
+            return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
         # estimate: raw poses around the range, re-estimated outside the lock
         margin = opts.window
         if opts.instant is not None:
@@ -827,8 +837,8 @@ class Service:
             rng = TimeRange(opts.time.start - margin, opts.time.end + margin)
         else:
             rng = TimeRange()
-        sl = track.poses.select(rng)
-        return ("estimate", track.poses.keys()[sl].copy(), track.poses.rows()[sl].copy(), track.imu)
+        sl = poses.select(slot, rng)
+        return ("estimate", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), track.imu)
 
     def _render(self, body: str, what: str, data, opts: "_QueryOptions") -> list:
         kind, keys, rows, extra = data
@@ -869,6 +879,9 @@ class Service:
     # -- status -----------------------------------------------------------------------
     def status(self) -> dict:
         s = self.settings
+        with self._hist_lock:  # newest folded pose of each body
+            tables = list(self._pose_history.values())
+            last_t = {slot: t for table in tables for slot in range(len(table)) if (t := table.last_key(slot)) is not None}
         with self._lock:
             bodies = {
                 name: {
@@ -876,10 +889,10 @@ class Service:
                     "rejected": dict(tr.rejected),
                     "estimated": int(self._estimated[tr.slot]),
                     "published": int(self._published[tr.slot]),
-                    "last_t": tr.last_t,
+                    "last_t": last_t.get(tr.slot),
                     "rate_hz": round(float(self._rate_hz[tr.slot]), 3),
                     "latency_ms": None if np.isnan(self._latency_ms[tr.slot]) else round(float(self._latency_ms[tr.slot]), 3),
-                    "pending": {m: e.pending(tr.slot) for (m, ns), e in self._engines.items() if ns == tr.ns},
+                    "pending": {m: e.pending(tr.slot) if tr.slot < e.slots else 0 for (m, ns), e in self._engines.items() if ns == tr.ns},
                 }
                 for name, tr in self._tracks.items()
             }
@@ -904,19 +917,6 @@ class Service:
             "counters": dict(self.counters),
             "bodies": bodies,
         }
-
-
-def _split_by_slot(chunks):
-    """Chunks of (slots, keys, rows) in arrival order -> (slot, keys, rows, pick) per slot: keys[pick] in order."""
-    slots = np.concatenate([c[0] for c in chunks]) if len(chunks) > 1 else chunks[0][0]
-    keys = np.concatenate([c[1] for c in chunks]) if len(chunks) > 1 else chunks[0][1]
-    rows = np.concatenate([c[2] for c in chunks]) if len(chunks) > 1 else chunks[0][2]
-    small = slots.astype(np.int16) if len(slots) and slots.max() < 32768 else slots  # numpy radix-sorts 16-bit ints
-    order = np.argsort(small, kind="stable")
-    ordered = slots[order]
-    cuts = np.flatnonzero(np.diff(ordered)) + 1
-    for a, b in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(ordered)].tolist()):
-        yield int(ordered[a]), keys, rows, order[a:b]
 
 
 def _percentiles(seconds: np.ndarray) -> dict:
