@@ -391,3 +391,20 @@ def test_a_late_subscriber_to_a_body_gets_its_states(lab, monkeypatch):
     send(range(150, 300))
     wait_for(lambda: len(out.messages("late")) == 150, what="estimates after subscribing")
     assert [m["t"] for m in out.messages("late")] == t[150:].tolist()
+
+
+def test_float_and_ns_bodies_side_by_side_keep_their_own_times_in_history(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    t, p, q = _poses(n=120)
+    t_ns = (np.round((t - 1_700_000_000.0) * 1e9)).astype(np.int64) + 1_700_000_000 * 10**9 + 7  # not a multiple of 256
+    for a in range(0, 120, 40):  # back to back: the two time types share cycles and folds
+        client.put("mocap/secs/pose", msgpack.packb({"t": t[a : a + 40].tolist(), "p": p[a : a + 40].tolist(), "q": q[a : a + 40].tolist()}), encoding=MP)
+        client.put("mocap/nanos/pose", msgpack.packb({"t_ns": t_ns[a : a + 40].tolist(), "p": p[a : a + 40].tolist(), "q": q[a : a + 40].tolist()}), encoding=MP)
+    wait_for(lambda: service.status()["bodies"].get("nanos", {}).get("last_t") == int(t_ns[-1]), what="the ns body's last pose in history")
+    ok, err = get(client, "posedot/nanos/state?_time=[..]")
+    assert not err and [m["t_ns"] for _, m in ok] == t_ns.tolist()
+    ok, err = get(client, "posedot/secs/state?_time=[..]")
+    assert not err and [m["t"] for _, m in ok] == t.tolist()
+    ok, err = get(client, "posedot/nanos/pose")
+    assert [m["t_ns"] for _, m in ok] == t_ns.tolist()
+    assert service.status()["bodies"]["secs"]["last_t"] == t[-1]
