@@ -5,7 +5,7 @@ import pytest
 
 import posedot
 from helpers import FIELDS, noisy, rel_err
-from posedot.multistream import REASONS, MultiStreamingEstimator
+from posedot.multistream import PARALLEL_ROWS, REASONS, MultiStreamingEstimator
 from posedot.synthetic import jittered_times, truth
 
 
@@ -21,7 +21,8 @@ def _bodies(k=5, n=400, seed=0):
 
 @pytest.mark.parametrize("mode", ["centered", "causal"])
 @pytest.mark.parametrize("ns", [False, True])
-def test_multi_equals_one_estimator_per_body(mode, ns):
+@pytest.mark.parametrize("chunk", [97, 5000])  # 5000: one push, its window solves on all threads
+def test_multi_equals_one_estimator_per_body(mode, ns, chunk):
     bodies = _bodies()
     if ns:
         bodies = [(np.round(t * 1e9).astype(np.int64), p, q) for t, p, q in bodies]
@@ -43,9 +44,10 @@ def test_multi_equals_one_estimator_per_body(mode, ns):
     multi = MultiStreamingEstimator(len(bodies), window=0.05, mode=mode, ns=ns, capacity=16)  # small: it must grow
     got = {b: [] for b in range(len(bodies))}
     codes_all = []
-    for a in range(0, len(stream), 97):
-        chunk = stream[a : a + 97]
-        slots, est, codes = multi.push([c[1] for c in chunk], [c[0] for c in chunk], [c[2] for c in chunk], [c[3] for c in chunk])
+    for a in range(0, len(stream), chunk):
+        part = stream[a : a + chunk]
+        slots, est, codes = multi.push([c[1] for c in part], [c[0] for c in part], [c[2] for c in part], [c[3] for c in part])
+        assert chunk < PARALLEL_ROWS or len(est) >= PARALLEL_ROWS
         codes_all += codes.tolist()
         for b in range(len(bodies)):
             got[b].append(est.take(slots == b))

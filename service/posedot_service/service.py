@@ -22,7 +22,7 @@ import posedot
 import posedot.quaternion
 from posedot import fastwire, ros2, wire
 from posedot.errors import InvalidPose
-from posedot.multistream import MultiStreamingEstimator, rejection
+from posedot.multistream import PARALLEL_ROWS, MultiStreamingEstimator, rejection
 from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
 
 from .config import Settings
@@ -942,6 +942,11 @@ def _warm_up() -> None:
             names.add(0, wire.name_bytes("w"), wire.body_entry("w"))
             wire.pack_state_messages(est, np.arange(len(est)), np.zeros(len(est), np.int64), names.table, names.name_at, names.tail_at)
             posedot.estimate(keys, p, q, mode=mode)
+    for ns in (False, True):  # a big cycle's parallel window solves, and numba's thread pool
+        n = PARALLEL_ROWS + 8
+        keys = np.arange(n) / 1000.0
+        keys = (keys * 1e9).astype(np.int64) if ns else keys
+        MultiStreamingEstimator(1, window=0.1, mode="causal", ns=ns, capacity=256).push(np.zeros(n, np.int64), keys, np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)))
     fastwire.parse_frame(wire.dumps({"t": 0.0, "bodies": {"w": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}}}))
     fastwire.parse_poses([wire.dumps({"t": 0.0, "p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]})])
 

@@ -10,11 +10,12 @@ Results equal StreamingEstimator's (and so estimate()'s) on each body.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit
 
 from .batch import Estimates, check_settings, window_reach
-from .regression import N_FEATURES, N_OUT, add_features, direct_sums, is_narrow, prefix_sums, solve_windows
+from .regression import N_FEATURES, N_OUT, add_features, direct_sums, is_narrow, prefix_sums, solve_windows, solve_windows_parallel
 from .timebase import span
 from .validation import QUAT_NORM_TOLERANCE, check_quat_order, problem_message
 
@@ -37,6 +38,7 @@ def rejection(code: int, t, p, q_wxyz) -> tuple[str, str]:
     q = np.asarray(q_wxyz, dtype=float)
     return reason, problem_message(reason, p, q, float(np.sqrt(q @ q)))
 _NEED_ROOM = -1
+PARALLEL_ROWS = 1024  # estimates in one push from which the window solves run on all threads
 
 
 @njit(cache=True)
@@ -286,7 +288,9 @@ class MultiStreamingEstimator:
         else:
             body, key, xx, sums, delta, count = (np.concatenate(c) for c in zip(*parts))
         rows = np.empty((len(key), N_OUT))
-        if len(key):
+        if len(key) >= PARALLEL_ROWS:  # big cycles (frames of many bodies): every core
+            solve_windows_parallel(sums, delta, np.ascontiguousarray(xx[:, 3:]), self._h, self.min_samples, rows, numba.get_num_threads())
+        elif len(key):
             solve_windows(sums, delta, np.ascontiguousarray(xx[:, 3:]), self._h, self.min_samples, rows)
         est = Estimates.from_rows(key, xx[:, :3], xx[:, 3:], rows, count, self.window, self.mode)
         return body, est, codes

@@ -385,3 +385,14 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
             o[24 + i] = _sigma(var_a)
             o[27 + i] = _sigma(var_al)
         o[OUT_VALID] = 1.0
+
+
+@njit(cache=True, parallel=True)
+def solve_windows_parallel(sums, delta, q_t, h, min_samples, out, chunks):
+    """solve_windows on chunks of rows in parallel (the same arithmetic per row, so the same results)."""
+    k_n = sums.shape[0]
+    chunks = max(1, min(k_n, chunks))
+    for c in prange(chunks):
+        a = c * k_n // chunks
+        b = (c + 1) * k_n // chunks
+        solve_windows(sums[a:b], delta[a:b], q_t[a:b], h, min_samples, out[a:b])
