@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import posedot
+import posedot.csvio
 from posedot.synthetic import jittered_times, truth
 
 DATA = Path(__file__).parent / "data"

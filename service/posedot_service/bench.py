@@ -163,6 +163,9 @@ CASES = {
 
 def main(args) -> int:
     repeat = max(1, args.repeat)
+    if args.duration is not None and not args.duration > 0:
+        print(f"posedot bench service: --duration must be a positive number of seconds, not {args.duration}", file=sys.stderr)
+        return 2
     quick = args.quick
     results: dict = {}
     for name, case in CASES.items():
@@ -171,6 +174,8 @@ def main(args) -> int:
         case = {**case, "frame_key": "mocap/frame"}
         if quick:
             case["duration"] = 1.0
+        if args.duration is not None:
+            case["duration"] = args.duration
         runs = {"raw": [], "service": []}
         for _ in range(repeat):
             for mode in ("raw", "service"):

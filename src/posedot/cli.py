@@ -364,6 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke test")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     b.add_argument("--case", action="append", metavar="NAME", help="service: run only this case (repeatable; default: all)")
+    b.add_argument("--duration", type=float, metavar="S", help="service: seconds of load per run, instead of each case's own")
     b.set_defaults(func=cmd_bench)
     return parser
 
