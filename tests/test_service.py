@@ -408,3 +408,26 @@ def test_float_and_ns_bodies_side_by_side_keep_their_own_times_in_history(lab):
     ok, err = get(client, "posedot/nanos/pose")
     assert [m["t_ns"] for _, m in ok] == t_ns.tolist()
     assert service.status()["bodies"]["secs"]["last_t"] == t[-1]
+
+
+def test_a_failing_fold_is_counted_and_folding_goes_on(lab, monkeypatch):
+    from posedot_service import history
+
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    real = history.Histories.append
+    failures = []
+
+    def append_failing_once(self, slots, keys, rows):
+        if not failures:
+            failures.append(1)
+            raise RuntimeError("injected")
+        return real(self, slots, keys, rows)
+
+    monkeypatch.setattr(history.Histories, "append", append_failing_once)
+    t, p, q = _poses(n=60)
+    client.put("mocap/one/pose", msgpack.packb({"t": t[:30].tolist(), "p": p[:30].tolist(), "q": q[:30].tolist()}), encoding=MP)
+    wait_for(lambda: service.status()["counters"].get("fold_errors") == 1, what="the failed fold counted")
+    client.put("mocap/one/pose", msgpack.packb({"t": t[30:].tolist(), "p": p[30:].tolist(), "q": q[30:].tolist()}), encoding=MP)
+    wait_for(lambda: service.status()["bodies"]["one"]["last_t"] == t[-1], what="later poses folded")
+    ok, err = get(client, "posedot/one/state")
+    assert not err and ok[0][1]["t"] == t[-1]

@@ -725,9 +725,13 @@ class Service:
         """Folds the worker's chunks into the histories, off the worker's thread; polls matching status."""
         while self._running.is_set():
             time.sleep(_FOLD_EVERY)
-            self._fold_pending()
-            if time.monotonic() >= self._next_match_poll:
-                self._poll_matching(time.monotonic())
+            try:
+                self._fold_pending()
+                if time.monotonic() >= self._next_match_poll:
+                    self._poll_matching(time.monotonic())
+            except Exception:  # noqa: BLE001 - a dead folder would silently stop every history and match poll
+                self.counters["fold_errors"] += 1
+                log.exception("history fold failed; its chunks are lost, folding goes on")
 
     def _fold_pending(self) -> None:
         with self._lock:  # take the chunks, and the history lock before anyone else can: order kept
