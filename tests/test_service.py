@@ -1,6 +1,7 @@
 """The zenoh service end to end, on real sessions over loopback."""
 
 import json
+import threading
 import time
 
 import msgpack
@@ -327,7 +328,7 @@ def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
 
 
 def _frame_states(session, key="posedot/frame"):
-    got, lock = [], __import__("threading").Lock()
+    got, lock = [], threading.Lock()
 
     def on(sample):
         with lock:
@@ -431,3 +432,17 @@ def test_a_failing_fold_is_counted_and_folding_goes_on(lab, monkeypatch):
     wait_for(lambda: service.status()["bodies"]["one"]["last_t"] == t[-1], what="later poses folded")
     ok, err = get(client, "posedot/one/state")
     assert not err and ok[0][1]["t"] == t[-1]
+
+
+def test_frames_count_bodies_past_max_bodies_and_outside_the_allow_list_once_a_frame(lab):
+    capped, c1 = lab({"HISTORY__MAX_BODIES": "2", "ESTIMATOR__MODES": '["causal"]'})
+    listed, c2 = lab({"INPUT__BODIES": '["a"]', "ESTIMATOR__MODES": '["causal"]'})
+    t, p, q = _poses(n=10)
+    for i in range(10):
+        bodies = {b: {"p": p[i].tolist(), "q": q[i].tolist()} for b in ("a", "b", "c")}
+        for client in (c1, c2):
+            client.put("mocap/frame", msgpack.packb({"t": float(t[i]), "bodies": bodies}), encoding=MP)
+    wait_for(lambda: capped.status()["bodies"].get("b", {}).get("received") == 10, what="the capped service's frames")
+    wait_for(lambda: listed.status()["bodies"].get("a", {}).get("received") == 10, what="the listed service's frames")
+    assert set(capped.status()["bodies"]) == {"a", "b"} and capped.status()["counters"]["rejected_body_samples"] == 10
+    assert set(listed.status()["bodies"]) == {"a"} and listed.status()["counters"]["ignored_body_samples"] == 20

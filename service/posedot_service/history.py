@@ -111,7 +111,8 @@ class Histories:
         _move_live(self._keys, self._rows, self._bounds, keys, rows, bounds)
         self._keys, self._rows, self._bounds = keys, rows, bounds
 
-    def __len__(self) -> int:
+    @property
+    def slots(self) -> int:
         """Slots the table has room for."""
         return len(self._bounds)
 

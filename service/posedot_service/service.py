@@ -362,17 +362,18 @@ class Service:
     def _congestion(self):
         return zenoh.CongestionControl.BLOCK if self.settings.output.congestion_control == "block" else zenoh.CongestionControl.DROP
 
-    def _track(self, body: str) -> _Track | None:
+    def _track(self, body: str, count: bool = True) -> _Track | None:
+        """The body's track, made on its first sample; None (counted, unless not count) if it is refused."""
         track = self._tracks.get(body)
         if track is not None:
             return track
         if self._allow and body not in self._allow:
-            self.counters["ignored_body_samples"] += 1
+            self.counters["ignored_body_samples"] += count
             return None
         s = self.settings
         if len(self._tracks) >= s.history.max_bodies:
             # counted per sample, logged per reason only: random keys must not grow any state
-            self.counters["rejected_body_samples"] += 1
+            self.counters["rejected_body_samples"] += count
             self._log.warning("bodies", "max_bodies", f"new body {body!r} rejected: max_bodies={s.history.max_bodies} reached")
             return None
         imu_cfg = s.imu.get(body, s.imu.get("*"))
@@ -516,7 +517,7 @@ class Service:
         slots, keep, counted, mismatched = [], [], [], []
         ignored = refused = 0
         for i, name in enumerate(names):
-            track = self._track(name)  # counts this first sample's ignored or refused body itself
+            track = self._track(name, count=False)  # the caller counts every frame's, this one's too
             if track is None:
                 if self._allow and name not in self._allow:
                     ignored += 1
@@ -537,9 +538,6 @@ class Service:
             np.array(counted, np.int64), ignored, refused, mismatched,
         )
         self._frame_layouts[(names_key, ns)] = layout
-        # this first frame's own counts were taken by _track(); the caller adds them again
-        self.counters["ignored_body_samples"] -= ignored
-        self.counters["rejected_body_samples"] -= refused
         return layout
 
     def _after_cycle(self, now: float) -> None:
@@ -665,6 +663,10 @@ class Service:
 
     def _publish_frames(self, mode: str, est, rows: np.ndarray, parts: list, part: np.ndarray, stamp) -> None:
         """One frame state message per time among rows: the bodies a frame brought, estimated together."""
+        def entry(r):  # row r's name and message, in whichever packed part holds it
+            flat, at = parts[part[r]]
+            return flat[at[r, 0] : at[r, 2]].tobytes()
+
         t = est.t[rows]
         order = np.argsort(t, kind="stable")
         rows, t = rows[order], t[order]
@@ -676,7 +678,7 @@ class Service:
             if (part[group] == part[group[0]]).all() and (at[group[1:], 0] == at[group[:-1], 2]).all():
                 msg = head + flat[at[group[0], 0] : at[group[-1], 2]].tobytes()  # adjacent: one slice
             else:  # bodies with a virtual IMU have their own layout
-                msg = head + b"".join(parts[part[r]][0][parts[part[r]][1][r, 0] : parts[part[r]][1][r, 2]].tobytes() for r in group.tolist())
+                msg = head + b"".join(entry(r) for r in group.tolist())
             if stamp is None:
                 self._frame_pub.put(msg)
             else:
@@ -746,16 +748,17 @@ class Service:
     def _fold(self, pose_chunks: list, est_chunks: dict) -> None:
         """Move poses and estimates of past cycles into the bodies' bounded histories (under _hist_lock)."""
         for slots, keys, rows in pose_chunks:
-            self._history(self._pose_history, keys.dtype.kind == "i", _POSE_WIDTH).append(slots, keys, rows)
+            ns = keys.dtype.kind == "i"
+            self._history(self._pose_history, ns, ns, _POSE_WIDTH).append(slots, keys, rows)
         for mode, chunks in est_chunks.items():
             for slots, keys, rows in chunks:
-                self._history(self._est_history, (mode, keys.dtype.kind == "i"), _EST_WIDTH).append(slots, keys, rows)
+                ns = keys.dtype.kind == "i"
+                self._history(self._est_history, (mode, ns), ns, _EST_WIDTH).append(slots, keys, rows)
 
-    def _history(self, tables: dict, key, width: int) -> Histories:
+    def _history(self, tables: dict, key, ns: bool, width: int) -> Histories:
         table = tables.get(key)
         if table is None:
             s = self.settings.history
-            ns = key if isinstance(key, bool) else key[1]
             table = tables[key] = Histories(width, s.duration, s.max_samples, ns=ns)
         return table
 
@@ -885,7 +888,7 @@ class Service:
         s = self.settings
         with self._hist_lock:  # newest folded pose of each body
             tables = list(self._pose_history.values())
-            last_t = {slot: t for table in tables for slot in range(len(table)) if (t := table.last_key(slot)) is not None}
+            last_t = {slot: t for table in tables for slot in range(table.slots) if (t := table.last_key(slot)) is not None}
         with self._lock:
             bodies = {
                 name: {
@@ -946,11 +949,8 @@ def _warm_up() -> None:
             names.add(0, wire.name_bytes("w"), wire.body_entry("w"))
             wire.pack_state_messages(est, np.arange(len(est)), np.zeros(len(est), np.int64), names.table, names.name_at, names.tail_at)
             posedot.estimate(keys, p, q, mode=mode)
-    for ns in (False, True):  # a big cycle's parallel window solves, and numba's thread pool
-        n = PARALLEL_ROWS + 8
-        keys = np.arange(n) / 1000.0
-        keys = (keys * 1e9).astype(np.int64) if ns else keys
-        MultiStreamingEstimator(1, window=0.1, mode="causal", ns=ns, capacity=256).push(np.zeros(n, np.int64), keys, np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)))
+    n = PARALLEL_ROWS + 8  # a big cycle's parallel window solves (one signature for both time types), numba's threads
+    MultiStreamingEstimator(1, window=0.1, mode="causal", capacity=256).push(np.zeros(n, np.int64), np.arange(n) / 1000.0, np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)))
     fastwire.parse_frame(wire.dumps({"t": 0.0, "bodies": {"w": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}}}))
     fastwire.parse_poses([wire.dumps({"t": 0.0, "p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]})])
 

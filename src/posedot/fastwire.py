@@ -1,10 +1,11 @@
-"""Compiled msgpack paths for the two hot messages: frames in, state messages out.
+"""Compiled msgpack paths for the hot messages: frames and single poses in, state messages out.
 
 parse_frame() reads the canonical frame message (see docs/protocol.md)
-straight into arrays. Anything it does not recognise, it declines (returns
-None) rather than judges: the caller then decodes with wire.decode_frame(),
-which owns the schema and its error messages. pack_rows() fills the fixed
-layout of wire._layout() for many rows at once.
+straight into arrays, and parse_poses() a batch of single-pose messages.
+Anything they do not recognise, they decline rather than judge: the caller
+then decodes with wire.decode_frame() or wire.decode_poses(), which own the
+schema and its error messages. pack_rows() and pack_messages() fill the
+fixed layout of wire._layout() for many rows at once.
 """
 
 from __future__ import annotations

@@ -37,7 +37,6 @@ def rejection(code: int, t, p, q_wxyz) -> tuple[str, str]:
         return reason, f"timestamp {t} is not finite"
     q = np.asarray(q_wxyz, dtype=float)
     return reason, problem_message(reason, p, q, float(np.sqrt(q @ q)))
-_NEED_ROOM = -1
 PARALLEL_ROWS = 1024  # estimates in one push from which the window solves run on all threads
 
 
