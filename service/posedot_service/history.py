@@ -51,8 +51,8 @@ def _zeros(shape: tuple, dtype) -> np.ndarray:
 
     Not np.zeros: numpy advises huge pages for large arrays, and where the kernel
     then compacts memory on each fault (THP defrag=madvise on a fragmented host),
-    first writes cost up to 11 µs a 4 KiB page instead of 1-2 µs (measured here);
-    a history is written a row at a time, so every row pays it.
+    every first write to a new page costs several times more (seen on this project's
+    machines); a history is written a row at a time, so every row pays it.
     """
     nbytes = int(np.prod(shape)) * np.dtype(dtype).itemsize
     if nbytes == 0:

@@ -36,7 +36,7 @@ _EST_WIDTH = N_OUT + 1 + 7  # solved row, n, p, q
 _POSE_WIDTH = 8  # p, q, present
 _FOLD_EVERY = 0.05  # seconds between history folds (on their own thread)
 # A new publisher's matching status can read False until zenoh has exchanged interests
-# with the network (about one round trip to the router; 0.2-0.8 ms on loopback): it is
+# with the network (about one round trip to the router): it is
 # taken as matched until it first reads True, or for this long.
 _MATCH_GRACE = 0.5
 _MATCH_POLL = 0.1  # seconds between reads of the matching status (about a new subscriber's delay)
