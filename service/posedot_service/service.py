@@ -40,6 +40,7 @@ _FOLD_EVERY = 0.05  # seconds between history folds (on their own thread)
 # taken as matched until it first reads True, or for this long.
 _MATCH_GRACE = 0.5
 _MATCH_POLL = 0.1  # seconds between reads of the matching status (about a new subscriber's delay)
+_MATCH_BATCH = 32  # matching statuses read per worker cycle
 _CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
@@ -229,6 +230,7 @@ class Service:
         self._matched = np.zeros(cap, bool)  # someone subscribes to the body's own state key
         self._grace: dict = {}  # slot (None: the frame publisher) -> until when it counts as matched
         self._next_match_poll = 0.0
+        self._match_cursor = 0  # the next track whose matching status to read
         self._framed = np.zeros(cap, bool)  # it came in frames: its estimates go out in frame messages too
         self._frame_layouts: dict = {}
         self._has_imu = np.zeros(cap, bool)
@@ -333,17 +335,24 @@ class Service:
             self._latency.extend(done - item[4] for item in items)
 
     def _poll_matching(self, now: float) -> None:
-        """Reads whether anyone subscribes to each state key (zenoh's matching status, ~1 µs a key).
+        """Reads whether anyone subscribes to the next few state keys (zenoh's matching status, ~1 µs a key).
 
-        Polled, not listened to: a matching listener costs ~0.2 ms to declare, a stall
-        when many bodies appear at once.
+        On the worker, a few keys a cycle: on another thread each read can give up
+        the GIL, and taking it back makes the busy worker wait. Polled, not listened
+        to: a matching listener costs ~0.2 ms to declare, a stall when many bodies appear at once.
         """
-        self._next_match_poll = now + _MATCH_POLL
-        for track in list(self._by_slot):  # a copy: the worker may add bodies meanwhile
+        tracks = self._by_slot
+        start = self._match_cursor
+        end = min(len(tracks), start + _MATCH_BATCH)
+        for track in tracks[start:end]:
             matching = track.publisher.matching_status.matching
-            if self._in_grace(track.slot, matching, now):
-                continue
-            self._matched[track.slot] = matching
+            if not self._in_grace(track.slot, matching, now):
+                self._matched[track.slot] = matching
+        if end < len(tracks):
+            self._match_cursor = end
+            return
+        self._match_cursor = 0
+        self._next_match_poll = now + _MATCH_POLL
         if self._frame_pub is not None:
             matching = self._frame_pub.matching_status.matching
             if not self._in_grace(None, matching, now):
@@ -397,6 +406,9 @@ class Service:
 
     def _cycle(self, items: list) -> None:
         """Decode a batch of input samples and estimate all of them, whatever their bodies."""
+        now = time.monotonic()
+        if now >= self._next_match_poll:  # before publishing: a status at most _MATCH_POLL old, even after idling
+            self._poll_matching(now)
         chunks: dict = {False: [], True: []}  # per time type: (slots, t, P, Q, valid) arrays, in arrival order
         cols = {False: _Columns(), True: _Columns()}  # rows decoded one by one, not yet in chunks
         xyzw = self.settings.input.quat_order == "xyzw"
@@ -724,13 +736,11 @@ class Service:
                 entry[0].put(payload, attachment=ros2.attachment(entry[3], now_ns, entry[2]))
 
     def _folder(self) -> None:
-        """Folds the worker's chunks into the histories, off the worker's thread; polls matching status."""
+        """Folds the worker's chunks into the histories, off the worker's thread."""
         while self._running.is_set():
             time.sleep(_FOLD_EVERY)
             try:
                 self._fold_pending()
-                if time.monotonic() >= self._next_match_poll:
-                    self._poll_matching(time.monotonic())
             except Exception:  # noqa: BLE001 - a dead folder would silently stop every history and match poll
                 self.counters["fold_errors"] += 1
                 log.exception("history fold failed; its chunks are lost, folding goes on")
@@ -747,13 +757,22 @@ class Service:
 
     def _fold(self, pose_chunks: list, est_chunks: dict) -> None:
         """Move poses and estimates of past cycles into the bodies' bounded histories (under _hist_lock)."""
-        for slots, keys, rows in pose_chunks:
-            ns = keys.dtype.kind == "i"
-            self._history(self._pose_history, ns, ns, _POSE_WIDTH).append(slots, keys, rows)
-        for mode, chunks in est_chunks.items():
-            for slots, keys, rows in chunks:
-                ns = keys.dtype.kind == "i"
-                self._history(self._est_history, (mode, ns), ns, _EST_WIDTH).append(slots, keys, rows)
+        for ns in (False, True):
+            self._fold_into(self._pose_history, ns, ns, _POSE_WIDTH, pose_chunks)
+            for mode, chunks in est_chunks.items():
+                self._fold_into(self._est_history, (mode, ns), ns, _EST_WIDTH, chunks)
+
+    def _fold_into(self, tables: dict, key, ns: bool, width: int, chunks: list) -> None:
+        """One append of all chunks of a time type: each compiled call gives up the GIL, and taking it
+        back costs this thread and the worker a switch (up to the switch interval) whenever the worker is busy."""
+        mine = [c for c in chunks if (c[1].dtype.kind == "i") == ns]
+        if not mine:
+            return
+        if len(mine) == 1:
+            slots, keys, rows = mine[0]
+        else:
+            slots, keys, rows = (np.concatenate([c[k] for c in mine]) for k in range(3))
+        self._history(tables, key, ns, width).append(slots, keys, rows)
 
     def _history(self, tables: dict, key, ns: bool, width: int) -> Histories:
         table = tables.get(key)
