@@ -241,10 +241,9 @@ def test_full_queue_drops_and_counts_then_recovers(lab):
     with service._lock:  # the worker blocks on the lock as soon as it has a batch
         for i in range(50):
             client.put("mocap/burst/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
-        time.sleep(1.0)
-    (_, status), = get(client, "posedot/@status")[0]
-    dropped = status["queue"]["dropped"]
-    assert dropped > 0
+        time.sleep(1.0)  # the rest waits in zenoh's channel; the worker's next take finds it all
+    dropped = wait_for(lambda: get(client, "posedot/@status")[0][0][1]["queue"]["dropped"], what="counted drops")
+    assert 0 < dropped < 50
     wait_for(lambda: len(out.messages("burst")) == 50 - dropped, what="what the queue held")
     for i in range(50, 60):  # at a pace the worker keeps up with: nothing more is dropped
         client.put("mocap/burst/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
@@ -255,7 +254,7 @@ def test_full_queue_drops_and_counts_then_recovers(lab):
 
 
 def test_block_policy_pushes_back_instead_of_dropping(lab):
-    service, client = lab({"QUEUE__SIZE": "5", "QUEUE__POLICY": "block", "QUEUE__BLOCK_TIMEOUT": "5", "ESTIMATOR__MODES": '["causal"]'})
+    service, client = lab({"QUEUE__SIZE": "5", "QUEUE__POLICY": "block", "ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
     time.sleep(0.3)
     t, p, q = _poses(n=200)

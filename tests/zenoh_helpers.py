@@ -32,10 +32,11 @@ def endpoint(port: int) -> str:
 
 
 def wait_for(cond, timeout: float = 10.0, what: str = "condition"):
+    """cond()'s first true value, polled every 20 ms for up to timeout seconds."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        if cond():
-            return
+        if value := cond():
+            return value
         time.sleep(0.02)
     raise AssertionError(f"timed out waiting for {what}")
 

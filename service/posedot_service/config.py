@@ -114,7 +114,6 @@ class HistorySettings(_Section):
 class QueueSettings(_Section):
     size: PositiveInt = 100_000
     policy: Literal["drop", "block"] = "drop"
-    block_timeout: PositiveFloat = 0.1  # "block": longest a zenoh callback waits before dropping
 
 
 class Settings(_Section):

@@ -41,6 +41,7 @@ _FOLD_EVERY = 0.05  # seconds between history folds (on their own thread)
 _MATCH_GRACE = 0.5
 _MATCH_POLL = 0.1  # seconds between reads of the matching status (about a new subscriber's delay)
 _MATCH_BATCH = 32  # matching statuses read per worker cycle
+_NAP_MIN, _NAP_BUSY, _NAP_SPARSE, _NAP_IDLE = 50e-6, 200e-6, 2e-3, 10e-3  # the worker's naps when it finds no input (s)
 _CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
@@ -101,45 +102,62 @@ class _FrameLayout:
 
 
 class _InputQueue:
-    """The bounded FIFO from zenoh's callbacks to the worker.
+    """The bounded FIFO of input samples in front of the worker, fed from zenoh's channels.
 
-    A put is a deque append (no lock), so a callback holds the GIL as briefly as
-    possible; the event is touched only when the worker found the queue empty and
-    waits. The bound is checked before appending: concurrent callbacks can pass it
-    by one each.
+    Subscribers receive into zenoh FIFO channels, so no Python runs on zenoh's
+    threads: a callback thread would take the GIL for every sample, and the busy
+    worker and it would hand it back and forth (up to the switch interval each
+    time). The worker moves what the channels hold into this queue before each
+    cycle: past `size` waiting, "drop" drops the newest (counted) and "block"
+    leaves them in zenoh's channel. A channel holds max(size, 4096) samples, so
+    that a short stall of the worker does not push back with a small queue; when
+    it is full, zenoh stops reading from the transport, whatever the policy.
     """
 
-    def __init__(self, size: int, block: bool, block_timeout: float):
+    def __init__(self, size: int, block: bool):
         self._items: deque = deque()
-        self.size, self._block, self._timeout = size, block, block_timeout
-        self._ready = threading.Event()
+        self.size, self._block = size, block
+        self.channel_size = max(size, 4096)
+        self._inputs: list = []  # (kind, zenoh handler, encoding or None: the sample's own)
 
     def __len__(self) -> int:
         return len(self._items)
 
-    def put(self, item) -> bool:
-        """False: full (after waiting up to block_timeout under the block policy)."""
-        items = self._items
-        if len(items) >= self.size:
-            if not self._block:
-                return False
-            deadline = time.monotonic() + self._timeout
-            while len(items) >= self.size:
-                if time.monotonic() >= deadline:
-                    return False
-                time.sleep(0.0005)
-        items.append(item)  # before the check below: the worker then sees the item or the event
-        if not self._ready.is_set():
-            self._ready.set()
-        return True
+    def add_input(self, kind: int, handler, encoding: str | None = None) -> None:
+        self._inputs.append((kind, handler, encoding))
 
-    def get_batch(self, max_bytes: int, timeout: float) -> list:
-        """Items in arrival order, payloads up to about max_bytes; waits up to timeout for the first."""
+    def take(self, stamp_id) -> tuple[int, int]:
+        """Moves what zenoh's channels hold into the queue: (samples taken, dropped).
+
+        Each item is (kind, key, payload, encoding, arrival): arrival is the wall
+        time zenoh stamped the sample with on receipt (a session with timestamping
+        on), else now. A closed channel (its subscriber undeclared) is removed once empty.
+        """
+        items, taken, dropped = self._items, 0, 0
+        for entry in list(self._inputs):
+            kind, handler, encoding = entry
+            while True:
+                if len(items) >= self.size and self._block:
+                    break
+                try:
+                    sample = handler.try_recv()
+                except zenoh.ZError:  # undeclared, and empty
+                    self._inputs.remove(entry)
+                    break
+                if sample is None:
+                    break
+                taken += 1
+                if len(items) >= self.size:
+                    dropped += 1
+                    continue
+                ts = sample.timestamp
+                arrival = ts.get_time_as_ntp64().as_secs_f64() if ts is not None and ts.get_id() == stamp_id else time.time()
+                items.append((kind, str(sample.key_expr), sample.payload.to_bytes(), encoding or str(sample.encoding), arrival))
+        return taken, dropped
+
+    def get_batch(self, max_bytes: int) -> list:
+        """Items in arrival order, payloads up to about max_bytes."""
         items = self._items
-        if not items:
-            self._ready.clear()
-            if not items:
-                self._ready.wait(timeout)
         out, size = [], 0
         while items and size < max_bytes:
             item = items.popleft()
@@ -198,7 +216,7 @@ class Service:
         self._stamp = not stamped_by_zenoh  # otherwise each put gets a timestamp here
         s = settings
         self.prefix = s.output.prefix
-        self._queue = _InputQueue(s.queue.size, s.queue.policy == "block", s.queue.block_timeout)
+        self._queue = _InputQueue(s.queue.size, s.queue.policy == "block")
         self._queries: queue.Queue = queue.Queue(maxsize=1024)
         self._lock = threading.Lock()  # body state and engines (the worker)
         self._hist_lock = threading.Lock()  # the bodies' histories (the folder, queries); taken after _lock
@@ -216,14 +234,14 @@ class Service:
         self._running = threading.Event()
         self._started = time.time()
         self.counters = defaultdict(int)  # dropped_queue, rejected_body_samples, malformed, ...
-        self._latency: deque = deque(maxlen=100_000)  # seconds from zenoh callback to estimates put
+        self._latency: deque = deque(maxlen=100_000)  # seconds from a sample's arrival to its estimates' put
         # per body slot, arrays: a frame updates all its bodies at once
         cap = s.history.max_bodies
         self._received = np.zeros(cap, np.int64)
         self._estimated = np.zeros(cap, np.int64)
         self._published = np.zeros(cap, np.int64)  # estimates put, on the body's key or in a frame message
-        self._queued_at = np.zeros(cap)  # callback time of the body's last sample in this cycle
-        self._latency_ms = np.full(cap, np.nan)  # of that sample, callback to put
+        self._queued_at = np.zeros(cap)  # arrival (wall time) of the body's last sample in this cycle
+        self._latency_ms = np.full(cap, np.nan)  # of that sample, arrival to put
         self._rate_t0 = np.zeros(cap)
         self._rate_count = np.zeros(cap, np.int64)
         self._rate_hz = np.zeros(cap)
@@ -231,6 +249,8 @@ class Service:
         self._grace: dict = {}  # slot (None: the frame publisher) -> until when it counts as matched
         self._next_match_poll = 0.0
         self._match_cursor = 0  # the next track whose matching status to read
+        self._slot_ns = np.full(cap, -1, np.int8)  # the body's time type: 1 int ns, 0 float s, -1 not yet known
+        self._key_slot: dict = {}  # input key -> slot, for bodies tracked (refused keys are not kept: random keys must not grow it)
         self._framed = np.zeros(cap, bool)  # it came in frames: its estimates go out in frame messages too
         self._frame_layouts: dict = {}
         self._has_imu = np.zeros(cap, bool)
@@ -259,11 +279,15 @@ class Service:
         ]
         for th in self._threads:
             th.start()
-        self._subscribers.append(z.declare_subscriber(self._input_expr, self._on_pose))
+        inputs = [(0, self._input_expr, None)]
         if s.input.frame_key:
-            self._subscribers.append(z.declare_subscriber(s.input.frame_key, self._on_frame))
+            inputs.append((1, s.input.frame_key, None))
         if s.ros2.enabled:
-            self._subscribers.append(z.declare_subscriber(self._ros_expr, self._on_ros_pose))
+            inputs.append((2, self._ros_expr, "application/cdr"))
+        for kind, expr, encoding in inputs:
+            sub = z.declare_subscriber(expr, zenoh.handlers.FifoChannel(self._queue.channel_size))
+            self._queue.add_input(kind, sub.handler, encoding)
+            self._subscribers.append(sub)
         for what in ("state", "estimate", "pose"):
             self._declared.append(z.declare_queryable(f"{self.prefix}/*/{what}", self._on_query))
         self._declared.append(z.declare_queryable(f"{self.prefix}/@status", self._on_query))
@@ -302,20 +326,7 @@ class Service:
                 pub.undeclare()
         self._declared.clear()
 
-    # -- zenoh callbacks: enqueue only -------------------------------------------
-    def _enqueue(self, item) -> None:
-        if not self._queue.put(item):
-            self.counters["dropped_queue"] += 1
-
-    def _on_pose(self, sample: zenoh.Sample) -> None:
-        self._enqueue((0, str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), time.monotonic()))
-
-    def _on_frame(self, sample: zenoh.Sample) -> None:
-        self._enqueue((1, str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), time.monotonic()))
-
-    def _on_ros_pose(self, sample: zenoh.Sample) -> None:
-        self._enqueue((2, str(sample.key_expr), sample.payload.to_bytes(), "application/cdr", time.monotonic()))
-
+    # -- zenoh callbacks ------------------------------------------------------------------
     def _on_query(self, query: zenoh.Query) -> None:
         try:
             self._queries.put_nowait(query)
@@ -324,15 +335,37 @@ class Service:
 
     # -- estimation worker ----------------------------------------------------------
     def _work(self) -> None:
+        """Takes the input from zenoh's channels and estimates it, in bounded cycles, until stopped and drained.
+
+        With nothing to do it naps: from 50 µs, doubling, up to a tenth of the time
+        between cycles (0.2 to 2 ms), and up to 10 ms after a second without input.
+        zenoh's channels have no wait for any of several.
+        """
         q = self._queue
-        while self._running.is_set() or len(q):
-            items = q.get_batch(_CYCLE_BYTES, timeout=0.05)  # bounded cycles: a backlog is worked off in steps
-            if not items:
+        stamp_id = self.session.new_timestamp().get_id()
+        nap, last_input, period = _NAP_MIN, time.monotonic(), 1.0
+        while True:
+            taken, dropped = q.take(stamp_id)
+            if dropped:
+                self.counters["dropped_queue"] += dropped
+            items = q.get_batch(_CYCLE_BYTES)  # bounded cycles: a backlog is worked off in steps
+            if items:
+                with self._lock:
+                    self._cycle(items)
+                done = time.time()
+                self._latency.extend(done - item[4] for item in items)
+                now = time.monotonic()
+                period += 0.1 * (min(now - last_input, 1.0) - period)  # between cycles, smoothed
+                nap, last_input = _NAP_MIN, now
                 continue
-            with self._lock:
-                self._cycle(items)
-            done = time.monotonic()
-            self._latency.extend(done - item[4] for item in items)
+            if taken:
+                continue
+            if not self._running.is_set():
+                return  # stopped: the subscribers were undeclared first, and what they held is estimated
+            time.sleep(nap)
+            # naps of at most a tenth of the input's period (0.2 to 2 ms): a sparse stream costs few wake-ups
+            idle = time.monotonic() - last_input
+            nap = min(2 * nap, _NAP_IDLE if idle > 1.0 else min(max(0.1 * period, _NAP_BUSY), _NAP_SPARSE))
 
     def _poll_matching(self, now: float) -> None:
         """Reads whether anyone subscribes to the next few state keys (zenoh's matching status, ~1 µs a key).
@@ -417,7 +450,12 @@ class Service:
             ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = fastwire.parse_poses([items[k][2] for k in plain])
             if xyzw:
                 p_Q = p_Q[:, [3, 0, 1, 2]]
+                p_Q[~p_valid] = (1.0, 0.0, 0.0, 0.0)
             row_of = dict(zip(plain, range(len(plain))))
+            if len(plain) == len(items) and self._known_poses(items, ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid, chunks):
+                self._estimate_chunks(chunks)
+                self._after_cycle(time.monotonic(), time.time())
+                return
         for k, (kind, key, payload, encoding, queued_at) in enumerate(items):
             if kind == 1 and not wire.is_json(encoding):
                 fast = fastwire.parse_frame(payload)
@@ -427,6 +465,7 @@ class Service:
                 track = self._track(key.split("/")[self._body_chunk])
                 if track is None:
                     continue
+                self._key_slot[key] = track.slot
                 self._received[track.slot] += 1
                 self._queued_at[track.slot] = queued_at
                 ns = bool(p_ns[j])
@@ -471,6 +510,11 @@ class Service:
                 cols[ns].add(track.slot, t, p if valid else _NO_P, qv if valid else _NO_Q, valid)
         for ns in (False, True):
             cols[ns].move_to(chunks[ns], ns)
+        self._estimate_chunks(chunks)
+        self._after_cycle(time.monotonic(), time.time())
+
+    def _estimate_chunks(self, chunks: dict) -> None:
+        for ns in (False, True):
             if chunks[ns]:
                 parts = chunks[ns] if len(chunks[ns]) > 1 else None
                 if parts is None:
@@ -478,11 +522,37 @@ class Service:
                 else:
                     slots, t, P, Q, valid = (np.concatenate([c[k] for c in parts]) for k in range(5))
                 self._estimate(slots, t, P, Q, valid)
-        self._after_cycle(time.monotonic())
+
+    def _known_poses(self, items, ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid, chunks: dict) -> bool:
+        """A cycle of single-pose messages of bodies already seen, in their time type, into chunks at once.
+
+        False (nothing done): something needs the one-by-one path (a new or refused
+        body, a message fastwire declined, a time type that differs from the body's).
+        """
+        if not ok.all():
+            return False
+        key_slot = self._key_slot
+        try:
+            slots = np.fromiter((key_slot[item[1]] for item in items), np.int64, len(items))
+        except KeyError:
+            return False
+        if (self._slot_ns[slots] != p_ns).any():
+            return False
+        n = len(self._by_slot)
+        self._received[:n] += np.bincount(slots, minlength=n)
+        self._queued_at[slots] = [item[4] for item in items]  # a body's last sample in the cycle sets it
+        for ns in (False, True):
+            rows = p_ns == ns
+            if rows.all():
+                chunks[ns].append((slots, p_ti if ns else p_tf, p_P, p_Q, p_valid))
+            elif rows.any():
+                chunks[ns].append((slots[rows], (p_ti if ns else p_tf)[rows], p_P[rows], p_Q[rows], p_valid[rows]))
+        return True
 
     def _same_time_type(self, track: _Track, ns: bool, t) -> bool:
         if track.ns is None:
             track.ns = ns
+            self._slot_ns[track.slot] = ns
         elif track.ns != ns:
             track.rejected["time_type"] += 1
             unit = "integer nanoseconds (t_ns)" if track.ns else "float seconds (t)"
@@ -540,6 +610,7 @@ class Service:
             counted.append(track.slot)
             if track.ns is None:
                 track.ns = ns
+                self._slot_ns[track.slot] = ns
             if track.ns != ns:
                 mismatched.append(track)
             else:
@@ -552,11 +623,11 @@ class Service:
         self._frame_layouts[(names_key, ns)] = layout
         return layout
 
-    def _after_cycle(self, now: float) -> None:
+    def _after_cycle(self, now: float, wall: float) -> None:
         n = len(self._tracks)
         queued = self._queued_at[:n]
         done = queued > 0
-        self._latency_ms[:n][done] = (now - queued[done]) * 1e3
+        self._latency_ms[:n][done] = (wall - queued[done]) * 1e3
         queued[:] = 0.0
         due = now - self._rate_t0[:n] >= 1.0
         if due.any():
@@ -624,13 +695,18 @@ class Service:
         if sent.any():
             parts, part = self._messages(est, slots, np.flatnonzero(sent))
             stamp = self.session.new_timestamp if self._stamp else None
-            for i in np.flatnonzero(own).tolist():
-                flat, at = parts[part[i]]
-                payload = flat[at[i, 1] : at[i, 2]].tobytes()
-                if stamp is None:
-                    by_slot[slots[i]].publisher.put(payload)
-                else:
-                    by_slot[slots[i]].publisher.put(payload, timestamp=stamp())
+            mine = np.flatnonzero(own)
+            if len(mine):
+                flats = [flat.tobytes() for flat, _ in parts]  # bytes slices: plain copies, no numpy per message
+                which, slot_of = part[mine].tolist(), slots[mine].tolist()
+                bounds = np.stack([parts[0][1][mine, 1], parts[0][1][mine, 2]], axis=1) if len(parts) == 1 else None
+                if bounds is None:
+                    bounds = np.array([parts[w][1][i, 1:3] for w, i in zip(which, mine.tolist())]).reshape(-1, 2)
+                for w, b, (a, z) in zip(which, slot_of, bounds.tolist()):
+                    if stamp is None:
+                        by_slot[b].publisher.put(flats[w][a:z])
+                    else:
+                        by_slot[b].publisher.put(flats[w][a:z], timestamp=stamp())
             if framed.any():
                 self._publish_frames(mode, est, np.flatnonzero(framed), parts, part, stamp)
             self._published += np.bincount(slots[sent], minlength=cap)
