@@ -29,8 +29,10 @@ def lab(tmp_path):
         env = {f"POSEDOT_{k.upper()}": v for k, v in (env or {}).items()}
         port = free_port()
         settings = load_settings(env={"POSEDOT_INSTANCE": f"test{port}", **env})
-        srv_session = zenoh.open(config(listen=endpoint(port)))
-        service = Service(settings, srv_session)
+        conf = config(listen=endpoint(port))
+        conf.insert_json5("timestamping/enabled", "true")  # as `posedot serve` opens it: samples stamped on receipt
+        srv_session = zenoh.open(conf)
+        service = Service(settings, srv_session, stamped_by_zenoh=True)
         service.start()
         client = zenoh.open(config(connect=endpoint(port)))
         time.sleep(0.3)
@@ -445,3 +447,24 @@ def test_frames_count_bodies_past_max_bodies_and_outside_the_allow_list_once_a_f
     wait_for(lambda: listed.status()["bodies"].get("a", {}).get("received") == 10, what="the listed service's frames")
     assert set(capped.status()["bodies"]) == {"a", "b"} and capped.status()["counters"]["rejected_body_samples"] == 10
     assert set(listed.status()["bodies"]) == {"a"} and listed.status()["counters"]["ignored_body_samples"] == 20
+
+
+def test_poses_and_frames_of_one_body_are_taken_in_arrival_order(lab):
+    # both input keys feed one body; with the worker stalled, one take finds both channels full
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=40)
+    with service._lock:
+        for i in range(40):
+            pose = {"p": p[i].tolist(), "q": q[i].tolist()}
+            if i % 2:
+                client.put("mocap/frame", msgpack.packb({"t": float(t[i]), "bodies": {"mix": pose}}), encoding=MP)
+            else:
+                client.put("mocap/mix/pose", msgpack.packb({"t": float(t[i]), **pose}), encoding=MP)
+            time.sleep(0.002)  # distinct arrival stamps, in put order
+        time.sleep(0.5)
+    wait_for(lambda: len(out.messages("mix")) == 40, what="every estimate, none rejected as out of order")
+    assert [m["t"] for m in out.messages("mix")] == t.tolist()
+    (_, status), = get(client, "posedot/@status")[0]
+    assert status["bodies"]["mix"]["rejected"] == {}

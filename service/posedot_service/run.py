@@ -50,7 +50,7 @@ def serve(config_file=None, zenoh_config_file=None, listen=None, connect=None) -
     except SettingsError as exc:
         print(f"posedot serve: {exc}", file=sys.stderr)
         return 2
-    sys.setswitchinterval(0.0005)  # zenoh callbacks get the GIL quickly: lower latency
+    sys.setswitchinterval(0.0005)  # folds and queries get the GIL from the busy worker quickly
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         conf = zenoh_config(settings, zenoh_config_file, listen, connect)

@@ -1,7 +1,8 @@
 """The zenoh service: ingest poses, estimate per body, publish, answer queries.
 
-Threads: zenoh's callbacks only enqueue (input samples, queries); one worker
-estimates and publishes; one answers queries. Body state is shared under a lock.
+Threads: one worker takes the input from zenoh's channels, estimates and publishes;
+one folds histories; one answers queries (zenoh's query callback only enqueues).
+Body state is shared under a lock.
 """
 
 from __future__ import annotations
@@ -119,6 +120,7 @@ class _InputQueue:
         self.size, self._block = size, block
         self.channel_size = max(size, 4096)
         self._inputs: list = []  # (kind, zenoh handler, encoding or None: the sample's own)
+        self._first = 0  # the channel to take from first, rotating
 
     def __len__(self) -> int:
         return len(self._items)
@@ -130,29 +132,40 @@ class _InputQueue:
         """Moves what zenoh's channels hold into the queue: (samples taken, dropped).
 
         Each item is (kind, key, payload, encoding, arrival): arrival is the wall
-        time zenoh stamped the sample with on receipt (a session with timestamping
-        on), else now. A closed channel (its subscriber undeclared) is removed once empty.
+        time this session stamped the sample with on receipt (timestamping on), else
+        now. Samples of several channels are merged in arrival order, and the channel
+        taken from first rotates, so that none starves the others. At most
+        channel_size samples a call. A closed channel (its subscriber undeclared) is
+        removed once empty.
         """
-        items, taken, dropped = self._items, 0, 0
-        for entry in list(self._inputs):
+        items, taken, dropped, new = self._items, 0, 0, []
+        inputs = self._inputs
+        self._first = (self._first + 1) % max(1, len(inputs))
+        sources = 0
+        for entry in inputs[self._first :] + inputs[: self._first]:
             kind, handler, encoding = entry
-            while True:
-                if len(items) >= self.size and self._block:
+            before = len(new)
+            while taken < self.channel_size:
+                if len(items) + len(new) >= self.size and self._block:
                     break
                 try:
                     sample = handler.try_recv()
                 except zenoh.ZError:  # undeclared, and empty
-                    self._inputs.remove(entry)
+                    inputs.remove(entry)
                     break
                 if sample is None:
                     break
                 taken += 1
-                if len(items) >= self.size:
+                if len(items) + len(new) >= self.size:
                     dropped += 1
                     continue
                 ts = sample.timestamp
                 arrival = ts.get_time_as_ntp64().as_secs_f64() if ts is not None and ts.get_id() == stamp_id else time.time()
-                items.append((kind, str(sample.key_expr), sample.payload.to_bytes(), encoding or str(sample.encoding), arrival))
+                new.append((kind, str(sample.key_expr), sample.payload.to_bytes(), encoding or str(sample.encoding), arrival))
+            sources += len(new) > before
+        if sources > 1:
+            new.sort(key=lambda item: item[4])  # stable: a channel's own order is kept
+        items.extend(new)
         return taken, dropped
 
     def get_batch(self, max_bytes: int) -> list:
@@ -345,6 +358,7 @@ class Service:
         stamp_id = self.session.new_timestamp().get_id()
         nap, last_input, period = _NAP_MIN, time.monotonic(), 1.0
         while True:
+            stopping = not self._running.is_set()  # read before taking: stop() undeclares the subscribers first
             taken, dropped = q.take(stamp_id)
             if dropped:
                 self.counters["dropped_queue"] += dropped
@@ -360,8 +374,8 @@ class Service:
                 continue
             if taken:
                 continue
-            if not self._running.is_set():
-                return  # stopped: the subscribers were undeclared first, and what they held is estimated
+            if stopping:
+                return  # the subscribers are gone, and everything they held is estimated
             time.sleep(nap)
             # naps of at most a tenth of the input's period (0.2 to 2 ms): a sparse stream costs few wake-ups
             idle = time.monotonic() - last_input
@@ -440,7 +454,7 @@ class Service:
     def _cycle(self, items: list) -> None:
         """Decode a batch of input samples and estimate all of them, whatever their bodies."""
         now = time.monotonic()
-        if now >= self._next_match_poll:  # before publishing: a status at most _MATCH_POLL old, even after idling
+        if now >= self._next_match_poll:  # before publishing, even after idling; a pass reads 32 keys a cycle
             self._poll_matching(now)
         chunks: dict = {False: [], True: []}  # per time type: (slots, t, P, Q, valid) arrays, in arrival order
         cols = {False: _Columns(), True: _Columns()}  # rows decoded one by one, not yet in chunks
@@ -817,7 +831,7 @@ class Service:
             time.sleep(_FOLD_EVERY)
             try:
                 self._fold_pending()
-            except Exception:  # noqa: BLE001 - a dead folder would silently stop every history and match poll
+            except Exception:  # noqa: BLE001 - a dead folder would silently stop every history fold
                 self.counters["fold_errors"] += 1
                 log.exception("history fold failed; its chunks are lost, folding goes on")
 
@@ -1022,7 +1036,7 @@ class Service:
 
 
 def _percentiles(seconds: np.ndarray) -> dict:
-    """p50/p99/max in ms of the last samples' processing latency (callback to publish)."""
+    """p50/p99/max in ms of the last samples' processing latency (arrival to publish)."""
     if len(seconds) == 0:
         return {"samples": 0}
     p50, p99 = np.percentile(seconds, [50, 99]) * 1e3
