@@ -457,25 +457,31 @@ class Service:
         if now >= self._next_match_poll:  # before publishing, even after idling; a pass reads 32 keys a cycle
             self._poll_matching(now)
         chunks: dict = {False: [], True: []}  # per time type: (slots, t, P, Q, valid) arrays, in arrival order
-        cols = {False: _Columns(), True: _Columns()}  # rows decoded one by one, not yet in chunks
         xyzw = self.settings.input.quat_order == "xyzw"
         plain = [k for k, item in enumerate(items) if item[0] == 0 and not wire.is_json(item[3])]
+        parsed = None
         if plain:  # single-pose msgpack messages, read in one compiled pass
-            ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = fastwire.parse_poses([items[k][2] for k in plain])
+            parsed = fastwire.parse_poses([items[k][2] for k in plain])
             if xyzw:
-                p_Q = p_Q[:, [3, 0, 1, 2]]
-                p_Q[~p_valid] = (1.0, 0.0, 0.0, 0.0)
-            row_of = dict(zip(plain, range(len(plain))))
-            if len(plain) == len(items) and self._known_poses(items, ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid, chunks):
-                self._estimate_chunks(chunks)
-                self._after_cycle(time.monotonic(), time.time())
-                return
+                p_Q = parsed[5][:, [3, 0, 1, 2]]
+                p_Q[~parsed[6]] = (1.0, 0.0, 0.0, 0.0)
+                parsed = (*parsed[:5], p_Q, parsed[6])
+        if not (parsed is not None and len(plain) == len(items) and self._known_poses(items, parsed, chunks)):
+            self._decode_each(items, plain, parsed, chunks, xyzw)
+        self._estimate_chunks(chunks)
+        self._after_cycle(time.monotonic(), time.time())
+
+    def _decode_each(self, items: list, plain: list, parsed, chunks: dict, xyzw: bool) -> None:
+        """The cycle's samples into chunks one by one (plain[k]: the k-th parsed row's item), in arrival order."""
+        cols = {False: _Columns(), True: _Columns()}  # rows decoded one by one, not yet in chunks
+        row_of = dict(zip(plain, range(len(plain))))
+        ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed if parsed is not None else (None,) * 7
         for k, (kind, key, payload, encoding, queued_at) in enumerate(items):
             if kind == 1 and not wire.is_json(encoding):
                 fast = fastwire.parse_frame(payload)
                 if fast is not None and self._fast_frame(fast, queued_at, chunks, cols, xyzw):
                     continue
-            elif kind == 0 and plain and (j := row_of.get(k)) is not None and ok[j]:
+            elif kind == 0 and (j := row_of.get(k)) is not None and ok[j]:
                 track = self._track(key.split("/")[self._body_chunk])
                 if track is None:
                     continue
@@ -524,8 +530,6 @@ class Service:
                 cols[ns].add(track.slot, t, p if valid else _NO_P, qv if valid else _NO_Q, valid)
         for ns in (False, True):
             cols[ns].move_to(chunks[ns], ns)
-        self._estimate_chunks(chunks)
-        self._after_cycle(time.monotonic(), time.time())
 
     def _estimate_chunks(self, chunks: dict) -> None:
         for ns in (False, True):
@@ -537,12 +541,13 @@ class Service:
                     slots, t, P, Q, valid = (np.concatenate([c[k] for c in parts]) for k in range(5))
                 self._estimate(slots, t, P, Q, valid)
 
-    def _known_poses(self, items, ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid, chunks: dict) -> bool:
+    def _known_poses(self, items, parsed, chunks: dict) -> bool:
         """A cycle of single-pose messages of bodies already seen, in their time type, into chunks at once.
 
         False (nothing done): something needs the one-by-one path (a new or refused
         body, a message fastwire declined, a time type that differs from the body's).
         """
+        ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed
         if not ok.all():
             return False
         key_slot = self._key_slot
@@ -563,10 +568,14 @@ class Service:
                 chunks[ns].append((slots[rows], (p_ti if ns else p_tf)[rows], p_P[rows], p_Q[rows], p_valid[rows]))
         return True
 
+    def _set_time_type(self, track: _Track, ns: bool) -> None:
+        """Fixes the body's time type, by its first pose (the slot array lets a cycle check all bodies at once)."""
+        track.ns = ns
+        self._slot_ns[track.slot] = ns
+
     def _same_time_type(self, track: _Track, ns: bool, t) -> bool:
         if track.ns is None:
-            track.ns = ns
-            self._slot_ns[track.slot] = ns
+            self._set_time_type(track, ns)
         elif track.ns != ns:
             track.rejected["time_type"] += 1
             unit = "integer nanoseconds (t_ns)" if track.ns else "float seconds (t)"
@@ -623,8 +632,7 @@ class Service:
             self._framed[track.slot] = True
             counted.append(track.slot)
             if track.ns is None:
-                track.ns = ns
-                self._slot_ns[track.slot] = ns
+                self._set_time_type(track, ns)
             if track.ns != ns:
                 mismatched.append(track)
             else:
@@ -713,9 +721,10 @@ class Service:
             if len(mine):
                 flats = [flat.tobytes() for flat, _ in parts]  # bytes slices: plain copies, no numpy per message
                 which, slot_of = part[mine].tolist(), slots[mine].tolist()
-                bounds = np.stack([parts[0][1][mine, 1], parts[0][1][mine, 2]], axis=1) if len(parts) == 1 else None
-                if bounds is None:
-                    bounds = np.array([parts[w][1][i, 1:3] for w, i in zip(which, mine.tolist())]).reshape(-1, 2)
+                if len(parts) == 1:
+                    bounds = parts[0][1][mine, 1:3]
+                else:
+                    bounds = np.array([parts[w][1][i, 1:3] for w, i in zip(which, mine.tolist())])
                 for w, b, (a, z) in zip(which, slot_of, bounds.tolist()):
                     if stamp is None:
                         by_slot[b].publisher.put(flats[w][a:z])
