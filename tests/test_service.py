@@ -268,6 +268,32 @@ def test_block_policy_pushes_back_instead_of_dropping(lab):
     assert status["processing_latency_ms"]["samples"] == 200
 
 
+def test_status_latency_since_counts_only_later_arrivals(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    time.sleep(0.3)
+    t, p, q = _poses(n=120)
+
+    def put(rows):
+        for i in rows:
+            client.put("mocap/late/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
+
+    put(range(50))
+    wait_for(lambda: len(out.messages("late")) == 50, what="the first estimates")
+    between = time.time()  # every sample so far has arrived and been estimated
+    time.sleep(0.05)
+    put(range(50, 120))
+    wait_for(lambda: len(out.messages("late")) == 120, what="every estimate")
+    (_, every), = get(client, "posedot/@status")[0]
+    (_, later), = get(client, f"posedot/@status?since={between!r}")[0]
+    assert every["processing_latency_ms"]["samples"] == 120
+    assert later["processing_latency_ms"]["samples"] == 70
+    assert later["processing_latency_ms"]["first_arrival"] >= between
+    assert later["bodies"]["late"]["received"] == 120  # since= narrows the latency only
+    ok, err = get(client, "posedot/@status?since=yesterday")
+    assert not ok and "since" in err[0] and "yesterday" in err[0]
+
+
 def test_ros2_pose_stamped_over_rmw_zenoh_keys(lab):
     from posedot import ros2
 

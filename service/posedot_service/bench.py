@@ -5,6 +5,10 @@ the service (`posedot serve`, causal mode), and this process subscribing to
 the estimates. The raw baseline runs the same load generator straight into a
 subscriber, with no service between. Latency is receive time minus the
 pose's capture time, which the load generator stamps with the wall clock.
+The load runs for a warm-up (bodies appear, publishers are declared) before
+the measured seconds; latency figures count poses captured after it, and
+the service's own figure (`@status?since=`) poses that arrived after it.
+Throughput and losses count every pose.
 """
 
 from __future__ import annotations
@@ -44,7 +48,8 @@ class _Counter:
 
     def __init__(self, frames: bool, sample_every: int = 7):
         self.count = 0
-        self.latencies: list[float] = []
+        self.latencies: list[float] = []  # of poses captured at or after measure_from (wall time)
+        self.measure_from = float("inf")  # set before the load starts
         self.first = self.last = None
         self._frames = frames
         self._every = sample_every
@@ -71,17 +76,19 @@ class _Counter:
             self.last = now
             if self._frames:
                 self.count += bodies
-                self.latencies.append(now - t)
+                if t >= self.measure_from:
+                    self.latencies.append(now - t)
                 return
             self.count += 1
             k = self.count
         if k % self._every == 0:
-            msg = msgpack.unpackb(sample.payload.to_bytes())
-            with self._lock:
-                self.latencies.append(now - msg["t"])
+            t = msgpack.unpackb(sample.payload.to_bytes())["t"]
+            if t >= self.measure_from:
+                with self._lock:
+                    self.latencies.append(now - t)
 
 
-def _run(case: dict, through_service: bool) -> dict:
+def _run(case: dict, through_service: bool, warmup: float) -> dict:
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     env = {
@@ -108,10 +115,11 @@ def _run(case: dict, through_service: bool) -> dict:
         session = zenoh.open(_conf(listen=ep))
         sub = session.declare_subscriber(case["frame_key"] if case["frames"] else "mocap/*/pose", counter.on_sample)
     start_at = time.time() + 2.0
+    counter.measure_from = start_at + warmup
     gen = subprocess.run(
         [
             sys.executable, "-m", "posedot_service.loadgen", "--connect", ep,
-            "--bodies", str(case["bodies"]), "--rate", str(case["rate"]), "--duration", str(case["duration"]),
+            "--bodies", str(case["bodies"]), "--rate", str(case["rate"]), "--duration", str(warmup + case["duration"]),
             "--start-at", str(start_at), *(["--frames"] if case["frames"] else []),
         ],
         capture_output=True, text=True, timeout=600,
@@ -128,7 +136,7 @@ def _run(case: dict, through_service: bool) -> dict:
             last, still = counter.count, time.monotonic()
     status = None
     if through_service:
-        for r in session.get("posedot/@status", timeout=10):
+        for r in session.get(f"posedot/@status?since={counter.measure_from!r}", timeout=10):
             if r.ok:
                 status = json.loads(r.ok.payload.to_string())
     sub.undeclare()
@@ -151,6 +159,7 @@ def _run(case: dict, through_service: bool) -> dict:
         "rejected": sum(sum(b["rejected"].values()) for b in status["bodies"].values()) if status else None,
         "processing_ms_p50": status["processing_latency_ms"].get("p50") if status else None,
         "processing_ms_p99": status["processing_latency_ms"].get("p99") if status else None,
+        "processing_samples": status["processing_latency_ms"]["samples"] if status else None,
     }
 
 
@@ -166,6 +175,9 @@ def main(args) -> int:
     if args.duration is not None and not args.duration > 0:
         print(f"posedot bench service: --duration must be a positive number of seconds, not {args.duration}", file=sys.stderr)
         return 2
+    if not args.warmup >= 0:
+        print(f"posedot bench service: --warmup must be zero or more seconds, not {args.warmup}", file=sys.stderr)
+        return 2
     quick = args.quick
     results: dict = {}
     for name, case in CASES.items():
@@ -179,7 +191,7 @@ def main(args) -> int:
         runs = {"raw": [], "service": []}
         for _ in range(repeat):
             for mode in ("raw", "service"):
-                runs[mode].append(_run(case, through_service=(mode == "service")))
+                runs[mode].append(_run(case, through_service=(mode == "service"), warmup=args.warmup))
         med = {mode: {k: statistics.median([r[k] for r in rs if r[k] is not None] or [float("nan")]) for k in rs[0]} for mode, rs in runs.items()}
         med["ratio_received_per_s"] = med["service"]["received_per_s"] / med["raw"]["received_per_s"]
         med["case"] = case
@@ -190,7 +202,7 @@ def main(args) -> int:
             f"raw zenoh received {r['received_per_s']:.0f}/s, lost {r['lost']:.0f}, p50 {r['latency_ms_p50']:.2f} ms, p99 {r['latency_ms_p99']:.2f} ms; "
             f"through posedot {s['received_per_s']:.0f}/s, lost {s['lost']:.0f} (queue drops {s['queue_dropped']}, rejected {s['rejected']}), "
             f"p50 {s['latency_ms_p50']:.2f} ms, p99 {s['latency_ms_p99']:.2f} ms (in the service: p50 {s['processing_ms_p50']} ms, "
-            f"p99 {s['processing_ms_p99']} ms); ratio {med['ratio_received_per_s']:.2f}",
+            f"p99 {s['processing_ms_p99']} ms, of {s['processing_samples']:.0f} samples); ratio {med['ratio_received_per_s']:.2f}",
             flush=True,
         )
     if args.json:

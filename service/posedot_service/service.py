@@ -248,6 +248,7 @@ class Service:
         self._started = time.time()
         self.counters = defaultdict(int)  # dropped_queue, rejected_body_samples, malformed, ...
         self._latency: deque = deque(maxlen=100_000)  # seconds from a sample's arrival to its estimates' put
+        self._arrival: deque = deque(maxlen=100_000)  # each of those samples' arrival (wall time)
         # per body slot, arrays: a frame updates all its bodies at once
         cap = s.history.max_bodies
         self._received = np.zeros(cap, np.int64)
@@ -364,10 +365,12 @@ class Service:
                 self.counters["dropped_queue"] += dropped
             items = q.get_batch(_CYCLE_BYTES)  # bounded cycles: a backlog is worked off in steps
             if items:
-                with self._lock:
+                with self._lock:  # status() reads the latency deques under it too
                     self._cycle(items)
-                done = time.time()
-                self._latency.extend(done - item[4] for item in items)
+                    done = time.time()
+                    arrivals = [item[4] for item in items]
+                    self._latency.extend(done - a for a in arrivals)
+                    self._arrival.extend(arrivals)
                 now = time.monotonic()
                 period += 0.1 * (min(now - last_input, 1.0) - period)  # between cycles, smoothed
                 nap, last_input = _NAP_MIN, now
@@ -903,7 +906,13 @@ class Service:
     def _reply(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         if key == f"{self.prefix}/@status":
-            query.reply(key, json.dumps(self.status()), encoding=_JSON)
+            since = query.parameters.get("since")
+            try:
+                since = parse_time(since) if since else None
+            except ValueError as exc:
+                query.reply_err(f"posedot: {query.selector}: since: {exc}")
+                return
+            query.reply(key, json.dumps(self.status(since)), encoding=_JSON)
             return
         what = key.rsplit("/", 1)[-1]
         params = query.parameters
@@ -1002,7 +1011,8 @@ class Service:
         return [(out_key, payload) for payload in wire.pack_states_many(sub, [wire.body_entry(body)] * len(sub), reading)]
 
     # -- status -----------------------------------------------------------------------
-    def status(self) -> dict:
+    def status(self, since: float | None = None) -> dict:
+        """The @status reply; the processing latency over samples that arrived since then (wall time), of the last 100k."""
         s = self.settings
         with self._hist_lock:  # newest folded pose of each body
             tables = list(self._pose_history.values())
@@ -1021,7 +1031,9 @@ class Service:
                 }
                 for name, tr in self._tracks.items()
             }
-            lat = np.array(self._latency)
+            lat, arrival = np.array(self._latency), np.array(self._arrival)
+        if since is not None:
+            lat, arrival = lat[arrival >= since], arrival[arrival >= since]
         return {
             "instance": s.instance,
             "uptime_s": round(time.time() - self._started, 3),
@@ -1038,14 +1050,14 @@ class Service:
                 "queue": {"size": s.queue.size, "policy": s.queue.policy},
             },
             "queue": {"depth": len(self._queue), "dropped": self.counters["dropped_queue"]},
-            "processing_latency_ms": _percentiles(lat),
+            "processing_latency_ms": {**_percentiles(lat), "first_arrival": float(arrival[0]) if len(arrival) else None},
             "counters": dict(self.counters),
             "bodies": bodies,
         }
 
 
 def _percentiles(seconds: np.ndarray) -> dict:
-    """p50/p99/max in ms of the last samples' processing latency (arrival to publish)."""
+    """p50/p99/max in ms of the last samples' processing latency (arrival to put)."""
     if len(seconds) == 0:
         return {"samples": 0}
     p50, p99 = np.percentile(seconds, [50, 99]) * 1e3

@@ -365,6 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     b.add_argument("--case", action="append", metavar="NAME", help="service: run only this case (repeatable; default: all)")
     b.add_argument("--duration", type=float, metavar="S", help="service: seconds of load per run, instead of each case's own")
+    b.add_argument("--warmup", type=float, default=1.0, metavar="S",
+                   help="service: seconds of load before the measured ones, left out of the latency figures (default 1)")
     b.set_defaults(func=cmd_bench)
     return parser
 
