@@ -142,26 +142,29 @@ class _InputQueue:
         inputs = self._inputs
         self._first = (self._first + 1) % max(1, len(inputs))
         sources = 0
+        wall = time.time
         for entry in inputs[self._first :] + inputs[: self._first]:
             kind, handler, encoding = entry
             before = len(new)
+            recv, add = handler.try_recv, new.append
             while taken < self.channel_size:
-                if len(items) + len(new) >= self.size and self._block:
+                room = self.size - len(items) - len(new)
+                if room <= 0 and self._block:
                     break
                 try:
-                    sample = handler.try_recv()
+                    sample = recv()
                 except zenoh.ZError:  # undeclared, and empty
                     inputs.remove(entry)
                     break
                 if sample is None:
                     break
                 taken += 1
-                if len(items) + len(new) >= self.size:
+                if room <= 0:
                     dropped += 1
                     continue
                 ts = sample.timestamp
-                arrival = ts.get_time_as_ntp64().as_secs_f64() if ts is not None and ts.get_id() == stamp_id else time.time()
-                new.append((kind, str(sample.key_expr), sample.payload.to_bytes(), encoding or str(sample.encoding), arrival))
+                arrival = ts.get_time_as_ntp64().as_secs_f64() if ts is not None and ts.get_id() == stamp_id else wall()
+                add((kind, str(sample.key_expr), sample.payload.to_bytes(), encoding or str(sample.encoding), arrival))
             sources += len(new) > before
         if sources > 1:
             new.sort(key=lambda item: item[4])  # stable: a channel's own order is kept
@@ -235,6 +238,7 @@ class Service:
         self._hist_lock = threading.Lock()  # the bodies' histories (the folder, queries); taken after _lock
         self._tracks: dict[str, _Track] = {}
         self._by_slot: list[_Track] = []
+        self._puts: list = []  # each slot's publisher.put, bound once: called per estimate
         self._engines: dict = {}  # (mode, ns) -> MultiStreamingEstimator over every body's slot
         self._pose_chunks: list = []  # accepted poses not yet folded into the bodies' histories
         self._est_chunks: dict = {}  # mode -> estimates not yet folded
@@ -451,6 +455,7 @@ class Service:
             self._declare_ros(track)
         self._tracks[body] = track
         self._by_slot.append(track)
+        self._puts.append(pub.put)
         log.info("new body %s", body)
         return track
 
@@ -461,7 +466,8 @@ class Service:
             self._poll_matching(now)
         chunks: dict = {False: [], True: []}  # per time type: (slots, t, P, Q, valid) arrays, in arrival order
         xyzw = self.settings.input.quat_order == "xyzw"
-        plain = [k for k, item in enumerate(items) if item[0] == 0 and not wire.is_json(item[3])]
+        jsons = {e for e in {item[3] for item in items} if wire.is_json(e)}  # a cycle has one or two encodings
+        plain = [k for k, item in enumerate(items) if item[0] == 0 and item[3] not in jsons]
         parsed = None
         if plain:  # single-pose msgpack messages, read in one compiled pass
             parsed = fastwire.parse_poses([items[k][2] for k in plain])
@@ -728,11 +734,17 @@ class Service:
                     bounds = parts[0][1][mine, 1:3]
                 else:
                     bounds = np.array([parts[w][1][i, 1:3] for w, i in zip(which, mine.tolist())])
-                for w, b, (a, z) in zip(which, slot_of, bounds.tolist()):
-                    if stamp is None:
-                        by_slot[b].publisher.put(flats[w][a:z])
-                    else:
-                        by_slot[b].publisher.put(flats[w][a:z], timestamp=stamp())
+                puts = self._puts
+                if stamp is None and len(flats) == 1:  # the usual cycle
+                    flat = flats[0]
+                    for b, (a, z) in zip(slot_of, bounds.tolist()):
+                        puts[b](flat[a:z])
+                else:
+                    for w, b, (a, z) in zip(which, slot_of, bounds.tolist()):
+                        if stamp is None:
+                            puts[b](flats[w][a:z])
+                        else:
+                            puts[b](flats[w][a:z], timestamp=stamp())
             if framed.any():
                 self._publish_frames(mode, est, np.flatnonzero(framed), parts, part, stamp)
             self._published += np.bincount(slots[sent], minlength=cap)
