@@ -195,6 +195,7 @@ def main(args) -> int:
         med = {mode: {k: statistics.median([r[k] for r in rs if r[k] is not None] or [float("nan")]) for k in rs[0]} for mode, rs in runs.items()}
         med["ratio_received_per_s"] = med["service"]["received_per_s"] / med["raw"]["received_per_s"]
         med["case"] = case
+        med["runs"] = runs  # each run's figures, for the spread behind the medians
         results[name] = med
         r, s = med["raw"], med["service"]
         print(
