@@ -253,6 +253,7 @@ class Service:
         self.counters = defaultdict(int)  # dropped_queue, rejected_body_samples, malformed, ...
         self._latency: deque = deque(maxlen=100_000)  # seconds from a sample's arrival to its estimates' put
         self._arrival: deque = deque(maxlen=100_000)  # each of those samples' arrival (wall time)
+        self._put_done: float | None = None  # when the current cycle's last put returned
         # per body slot, arrays: a frame updates all its bodies at once
         cap = s.history.max_bodies
         self._received = np.zeros(cap, np.int64)
@@ -370,8 +371,9 @@ class Service:
             items = q.get_batch(_CYCLE_BYTES)  # bounded cycles: a backlog is worked off in steps
             if items:
                 with self._lock:  # status() reads the latency deques under it too
+                    self._put_done = None
                     self._cycle(items)
-                    done = time.time()
+                    done = self._put_done or time.time()  # the cycle's last put, else its end
                     arrivals = [item[4] for item in items]
                     self._latency.extend(done - a for a in arrivals)
                     self._arrival.extend(arrivals)
@@ -478,7 +480,7 @@ class Service:
         if not (parsed is not None and len(plain) == len(items) and self._known_poses(items, parsed, chunks)):
             self._decode_each(items, plain, parsed, chunks, xyzw)
         self._estimate_chunks(chunks)
-        self._after_cycle(time.monotonic(), time.time())
+        self._after_cycle(time.monotonic(), self._put_done or time.time())
 
     def _decode_each(self, items: list, plain: list, parsed, chunks: dict, xyzw: bool) -> None:
         """The cycle's samples into chunks one by one (plain[k]: the k-th parsed row's item), in arrival order."""
@@ -684,9 +686,9 @@ class Service:
     def _estimate(self, slots, t, P, Q, valid) -> None:
         for k, mode in enumerate(self.settings.estimator.modes):
             out_slots, est, codes = self._engine(mode, t.dtype.kind == "i").push(slots, t, P, Q, valid)
-            if k == 0:  # every mode sees the same samples: count and keep them once
-                self._account(slots, t, P, Q, valid, codes)
             self._publish(mode, out_slots, est)
+            if k == 0:  # every mode sees the same samples: count and keep them once (after the puts: they wait for nothing)
+                self._account(slots, t, P, Q, valid, codes)
 
     def _account(self, slots, t, P, Q, valid, codes) -> None:
         """Rejections per body and reason; the accepted poses (and dropouts) into the raw history."""
@@ -747,6 +749,7 @@ class Service:
                             puts[b](flats[w][a:z], timestamp=stamp())
             if framed.any():
                 self._publish_frames(mode, est, np.flatnonzero(framed), parts, part, stamp)
+            self._put_done = time.time()
             self._published += np.bincount(slots[sent], minlength=cap)
         table = np.empty((m, _EST_WIDTH))  # built here, a little per cycle, so folds stay short
         for j, name in enumerate(OUTPUTS):
