@@ -288,10 +288,11 @@ def test_status_latency_since_counts_only_later_arrivals(lab):
     (_, later), = get(client, f"posedot/@status?since={between!r}")[0]
     assert every["processing_latency_ms"]["samples"] == 120
     assert later["processing_latency_ms"]["samples"] == 70
-    assert later["processing_latency_ms"]["first_arrival"] >= between
+    assert later["processing_latency_ms"]["first_arrival_s"] >= between
     assert later["bodies"]["late"]["received"] == 120  # since= narrows the latency only
-    ok, err = get(client, "posedot/@status?since=yesterday")
-    assert not ok and "since" in err[0] and "yesterday" in err[0]
+    for bad in ("yesterday", "nan"):
+        ok, err = get(client, f"posedot/@status?since={bad}")
+        assert not ok and "since: " in err[0] and f"'{bad}' is not a" in err[0]
 
 
 def test_ros2_pose_stamped_over_rmw_zenoh_keys(lab):

@@ -251,9 +251,9 @@ class Service:
         self._running = threading.Event()
         self._started = time.time()
         self.counters = defaultdict(int)  # dropped_queue, rejected_body_samples, malformed, ...
-        self._latency: deque = deque(maxlen=100_000)  # seconds from a sample's arrival to its estimates' put
+        self._latency: deque = deque(maxlen=100_000)  # seconds from a sample's arrival to the last put of the cycle that took it
         self._arrival: deque = deque(maxlen=100_000)  # each of those samples' arrival (wall time)
-        self._put_done: float | None = None  # when the current cycle's last put returned
+        self._put_done: float | None = None  # when the current cycle's last put (zenoh, frame or ROS 2) returned
         # per body slot, arrays: a frame updates all its bodies at once
         cap = s.history.max_bodies
         self._received = np.zeros(cap, np.int64)
@@ -684,11 +684,12 @@ class Service:
         return engine
 
     def _estimate(self, slots, t, P, Q, valid) -> None:
-        for k, mode in enumerate(self.settings.estimator.modes):
+        accepted = None
+        for mode in self.settings.estimator.modes:
             out_slots, est, codes = self._engine(mode, t.dtype.kind == "i").push(slots, t, P, Q, valid)
             self._publish(mode, out_slots, est)
-            if k == 0:  # every mode sees the same samples: count and keep them once (after the puts: they wait for nothing)
-                self._account(slots, t, P, Q, valid, codes)
+            accepted = codes if accepted is None else accepted  # every mode sees the same samples and rejects the same
+        self._account(slots, t, P, Q, valid, accepted)  # once, after every put: the puts wait for nothing it does
 
     def _account(self, slots, t, P, Q, valid, codes) -> None:
         """Rejections per body and reason; the accepted poses (and dropouts) into the raw history."""
@@ -741,7 +742,7 @@ class Service:
                     flat = flats[0]
                     for b, (a, z) in zip(slot_of, bounds.tolist()):
                         puts[b](flat[a:z])
-                else:
+                else:  # messages in several layouts (virtual IMUs), or stamped here
                     for w, b, (a, z) in zip(which, slot_of, bounds.tolist()):
                         if stamp is None:
                             puts[b](flats[w][a:z])
@@ -751,6 +752,9 @@ class Service:
                 self._publish_frames(mode, est, np.flatnonzero(framed), parts, part, stamp)
             self._put_done = time.time()
             self._published += np.bincount(slots[sent], minlength=cap)
+        if self.settings.ros2.publish and mode == self.settings.estimator.modes[0]:
+            self._publish_ros([by_slot[b] for b in slots.tolist()], est)
+            self._put_done = time.time()
         table = np.empty((m, _EST_WIDTH))  # built here, a little per cycle, so folds stay short
         for j, name in enumerate(OUTPUTS):
             table[:, 3 * j : 3 * j + 3] = getattr(est, name)
@@ -759,8 +763,6 @@ class Service:
         table[:, N_OUT + 1 : N_OUT + 4] = est.p
         table[:, N_OUT + 4 :] = est.q
         self._est_chunks.setdefault(mode, []).append((slots, est.t, table))
-        if self.settings.ros2.publish and mode == self.settings.estimator.modes[0]:
-            self._publish_ros([by_slot[b] for b in slots.tolist()], est)
 
     def _messages(self, est, slots, rows: np.ndarray):
         """rows' frame entries and messages: ([(flat, at)] per layout, see fastwire.pack_messages; part).
@@ -924,6 +926,8 @@ class Service:
             since = query.parameters.get("since")
             try:
                 since = parse_time(since) if since else None
+                if since is not None and not math.isfinite(since):
+                    raise ValueError(f"{query.parameters.get('since')!r} is not a finite time")
             except ValueError as exc:
                 query.reply_err(f"posedot: {query.selector}: since: {exc}")
                 return
@@ -1027,7 +1031,7 @@ class Service:
 
     # -- status -----------------------------------------------------------------------
     def status(self, since: float | None = None) -> dict:
-        """The @status reply; the processing latency over samples that arrived since then (wall time), of the last 100k."""
+        """The @status reply; the processing latency of the last 100k samples, or of those that arrived since then (Unix s)."""
         s = self.settings
         with self._hist_lock:  # newest folded pose of each body
             tables = list(self._pose_history.values())
@@ -1046,7 +1050,8 @@ class Service:
                 }
                 for name, tr in self._tracks.items()
             }
-            lat, arrival = np.array(self._latency), np.array(self._arrival)
+            lat, arrival = list(self._latency), list(self._arrival)  # copies: the worker waits for this lock
+        lat, arrival = np.array(lat), np.array(arrival)
         if since is not None:
             lat, arrival = lat[arrival >= since], arrival[arrival >= since]
         return {
@@ -1065,7 +1070,7 @@ class Service:
                 "queue": {"size": s.queue.size, "policy": s.queue.policy},
             },
             "queue": {"depth": len(self._queue), "dropped": self.counters["dropped_queue"]},
-            "processing_latency_ms": {**_percentiles(lat), "first_arrival": float(arrival[0]) if len(arrival) else None},
+            "processing_latency_ms": {**_percentiles(lat), "first_arrival_s": float(arrival.min()) if len(arrival) else None},
             "counters": dict(self.counters),
             "bodies": bodies,
         }
