@@ -290,6 +290,7 @@ def test_status_latency_since_counts_only_later_arrivals(lab):
     assert later["processing_latency_ms"]["samples"] == 70
     assert later["processing_latency_ms"]["first_arrival_s"] >= between
     assert later["bodies"]["late"]["received"] == 120  # since= narrows the latency only
+    assert 0 <= later["bodies"]["late"]["latency_ms"] < 5000  # the body's last sample, arrival to put
     for bad in ("yesterday", "nan"):
         ok, err = get(client, f"posedot/@status?since={bad}")
         assert not ok and "since: " in err[0] and f"'{bad}' is not a" in err[0]

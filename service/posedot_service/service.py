@@ -570,7 +570,7 @@ class Service:
             return False
         n = len(self._by_slot)
         self._received[:n] += np.bincount(slots, minlength=n)
-        self._queued_at[slots] = [item[4] for item in items]  # a body's last sample in the cycle sets it
+        np.maximum.at(self._queued_at, slots, [item[4] for item in items])  # a body's latest sample sets it (repeated slots)
         for ns in (False, True):
             rows = p_ns == ns
             if rows.all():
