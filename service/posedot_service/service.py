@@ -684,12 +684,12 @@ class Service:
         return engine
 
     def _estimate(self, slots, t, P, Q, valid) -> None:
-        accepted = None
-        for mode in self.settings.estimator.modes:
+        for k, mode in enumerate(self.settings.estimator.modes):
             out_slots, est, codes = self._engine(mode, t.dtype.kind == "i").push(slots, t, P, Q, valid)
             self._publish(mode, out_slots, est)
-            accepted = codes if accepted is None else accepted  # every mode sees the same samples and rejects the same
-        self._account(slots, t, P, Q, valid, accepted)  # once, after every put: the puts wait for nothing it does
+            if k == 0:
+                first_codes = codes  # every mode sees the same samples and rejects the same
+        self._account(slots, t, P, Q, valid, first_codes)  # once, after every put: the puts wait for nothing it does
 
     def _account(self, slots, t, P, Q, valid, codes) -> None:
         """Rejections per body and reason; the accepted poses (and dropouts) into the raw history."""
@@ -923,11 +923,11 @@ class Service:
     def _reply(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         if key == f"{self.prefix}/@status":
-            since = query.parameters.get("since")
+            text = query.parameters.get("since")
             try:
-                since = parse_time(since) if since else None
+                since = parse_time(text) if text else None
                 if since is not None and not math.isfinite(since):
-                    raise ValueError(f"{query.parameters.get('since')!r} is not a finite time")
+                    raise ValueError(f"{text!r} is not a finite time")
             except ValueError as exc:
                 query.reply_err(f"posedot: {query.selector}: since: {exc}")
                 return
