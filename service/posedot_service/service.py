@@ -371,9 +371,7 @@ class Service:
             items = q.get_batch(_CYCLE_BYTES)  # bounded cycles: a backlog is worked off in steps
             if items:
                 with self._lock:  # status() reads the latency deques under it too
-                    self._put_done = None
-                    self._cycle(items)
-                    done = self._put_done or time.time()  # the cycle's last put, else its end
+                    done = self._cycle(items)
                     arrivals = [item[4] for item in items]
                     self._latency.extend(done - a for a in arrivals)
                     self._arrival.extend(arrivals)
@@ -461,8 +459,12 @@ class Service:
         log.info("new body %s", body)
         return track
 
-    def _cycle(self, items: list) -> None:
-        """Decode a batch of input samples and estimate all of them, whatever their bodies."""
+    def _cycle(self, items: list) -> float:
+        """Decode a batch of input samples and estimate all of them, whatever their bodies.
+
+        Returns when the cycle's last put returned (its end, if it put nothing): where its samples' latency ends.
+        """
+        self._put_done = None
         now = time.monotonic()
         if now >= self._next_match_poll:  # before publishing, even after idling; a pass reads 32 keys a cycle
             self._poll_matching(now)
@@ -480,7 +482,9 @@ class Service:
         if not (parsed is not None and len(plain) == len(items) and self._known_poses(items, parsed, chunks)):
             self._decode_each(items, plain, parsed, chunks, xyzw)
         self._estimate_chunks(chunks)
-        self._after_cycle(time.monotonic(), self._put_done or time.time())
+        done = self._put_done or time.time()
+        self._after_cycle(time.monotonic(), done)
+        return done
 
     def _decode_each(self, items: list, plain: list, parsed, chunks: dict, xyzw: bool) -> None:
         """The cycle's samples into chunks one by one (plain[k]: the k-th parsed row's item), in arrival order."""
