@@ -70,10 +70,12 @@ def test_quaternion_sign_flips(seed, flips, mode):
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 1000), offset_s=st.integers(-10**9, 2 * 10**9), mode=st.sampled_from(["centered", "causal"]))
 def test_time_offset_float_seconds(seed, offset_s, mode):
-    # times on a 2^-20 s grid are exact at any epoch up to 2^32 s, so a shift
-    # by whole seconds is exact and the results must agree to rounding
+    # times on a 2^-16 s grid are exact at any epoch up to 2^32 s, so a shift by whole
+    # seconds is exact and the results must agree to rounding. The grid keeps every
+    # sample >= 3 µs from a window edge (0.025 s is 1638.4 steps), beyond the edge
+    # resolution at 2e9 s (1e-6 s), where a finer grid would hold ties.
     t, p, q = _case(seed)
-    t = np.round(t * 2**20) / 2**20
+    t = np.round(t * 2**16) / 2**16
     _assert_same(
         posedot.estimate(t, p, q, window=0.05, mode=mode),
         posedot.estimate(t + float(offset_s), p, q, window=0.05, mode=mode),
@@ -85,7 +87,8 @@ def test_time_offset_float_seconds(seed, offset_s, mode):
 @given(seed=st.integers(0, 1000), offset_ns=st.integers(-(2**62), 2**62), mode=st.sampled_from(["centered", "causal"]))
 def test_time_offset_int_nanoseconds(seed, offset_ns, mode):
     t, p, q = _case(seed)
-    t_ns = np.round(t * 1e9).astype(np.int64)
+    # whole µs: no difference lands 1 ns past an edge, where ns (resolution 1 ns) and float s differ
+    t_ns = np.round(t * 1e6).astype(np.int64) * 1000
     e_float = posedot.estimate(t_ns * 1e-9, p, q, window=0.05, mode=mode)
     e_ns = posedot.estimate(t_ns + offset_ns, p, q, window=0.05, mode=mode)
     _assert_same(e_float, e_ns, BODY + ("v_world", "a_world"))
@@ -95,7 +98,7 @@ def test_time_offset_int_nanoseconds(seed, offset_ns, mode):
 def test_unix_epoch_matches_zero_epoch():
     # the example: timestamps around 1.7e9 s vs the same shifted to 0
     t, p, q = _case(7, n=2000, rate=1024.0)
-    t = np.round(t * 2**20) / 2**20
+    t = np.round(t * 2**16) / 2**16  # see test_time_offset_float_seconds
     e0 = posedot.estimate(t - t[0], p, q, window=0.1)
     e1 = posedot.estimate(t - t[0] + 1_700_000_000.0, p, q, window=0.1)
     _assert_same(e0, e1, BODY + ("v_world", "a_world"))

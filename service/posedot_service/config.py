@@ -13,7 +13,7 @@ import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 
 
 class _Section(BaseModel):
@@ -69,10 +69,25 @@ class Ros2Settings(_Section):
 
 
 class EstimatorSettings(_Section):
-    window: PositiveFloat = 0.1
+    window: PositiveFloat | None = None  # seconds; 0.1 unless window_samples is set
+    window_samples: int | None = Field(default=None, ge=3)  # instead of window: N samples (odd if centered)
     modes: list[Literal["centered", "causal"]] = Field(default=["centered"], min_length=1)
-    max_gap: PositiveFloat | None = None  # default: the window
+    max_gap: PositiveFloat | None = None  # default: the window (0.1 s with window_samples)
     min_samples: int = Field(default=3, ge=3)
+
+    @model_validator(mode="after")
+    def _one_window(self):
+        if self.window is not None and self.window_samples is not None:
+            raise ValueError("give window (seconds) or window_samples, not both")
+        if self.window_samples is None and self.window is None:
+            self.window = 0.1
+        if self.window_samples is not None and "centered" in self.modes and self.window_samples % 2 == 0:
+            raise ValueError(f"window_samples must be odd with the centered mode, not {self.window_samples}")
+        return self
+
+    def window_kwargs(self) -> dict:
+        """The window as posedot's estimators take it."""
+        return {"window": self.window, "window_samples": self.window_samples}
 
 
 class ImuSettings(_Section):

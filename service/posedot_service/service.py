@@ -680,7 +680,7 @@ class Service:
         if engine is None:
             e = self.settings.estimator
             engine = self._engines[(mode, ns)] = MultiStreamingEstimator(
-                max(8, bodies), window=e.window, mode=mode, ns=ns,
+                max(8, bodies), **e.window_kwargs(), mode=mode, ns=ns,
                 quat_order="wxyz", max_gap=e.max_gap, min_samples=e.min_samples,
             )
         elif engine.slots < bodies:  # grown with the bodies, not sized for max_bodies: growing copies every slot
@@ -987,7 +987,7 @@ class Service:
             sl = slice(None) if opts.time is None else poses.select(slot, opts.time)
             return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
         # estimate: raw poses around the range, re-estimated outside the lock
-        margin = opts.window
+        margin = opts.window if opts.window_samples is None else _sample_margin(poses.keys(slot), opts.window_samples)
         if opts.instant is not None:
             rng = TimeRange(opts.instant - margin, opts.instant + margin)
         elif opts.time is not None:
@@ -1010,7 +1010,7 @@ class Service:
                 res.append((out_key, wire.dumps(msg)))
             return res
         if kind == "state":
-            est = _rows_to_estimates(keys, rows, self.settings.estimator.window, extra)
+            est = _rows_to_estimates(keys, rows, self.settings.estimator, extra)
             track = self._tracks[body]
             reading = track.imu.measure(est) if track.imu is not None else None
             return [(f"{self.prefix}/{body}/state", payload) for payload in wire.pack_states_many(est, [track.tail] * len(est), reading)]
@@ -1019,7 +1019,8 @@ class Service:
         if present.sum() == 0:
             return []
         q = np.where(present[:, None], rows[:, 3:7], [1.0, 0, 0, 0])
-        est = posedot.estimate(keys, np.nan_to_num(rows[:, :3]), q, window=opts.window, mode=opts.est_mode, valid=present)
+        est = posedot.estimate(keys, np.nan_to_num(rows[:, :3]), q, window=opts.window, window_samples=opts.window_samples,
+                               mode=opts.est_mode, valid=present, max_gap=self.settings.estimator.max_gap)
         secs = _key_to_s(keys)
         if opts.instant is not None:
             cand = np.flatnonzero(present)
@@ -1067,6 +1068,7 @@ class Service:
                 "output": f"{self.prefix}/<body>/state",
                 "frame_output": str(self._frame_pub.key_expr) if self._frame_pub is not None else None,
                 "window": s.estimator.window,
+                "window_samples": s.estimator.window_samples,
                 "modes": s.estimator.modes,
                 "bodies": s.input.bodies or "all",
                 "max_bodies": s.history.max_bodies,
@@ -1114,10 +1116,18 @@ def _key_to_s(keys):
     return a.astype(np.float64) * 1e-9 if np.issubdtype(a.dtype, np.integer) else a.astype(np.float64)
 
 
-def _rows_to_estimates(keys, rows, window, mode) -> posedot.Estimates:
+def _rows_to_estimates(keys, rows, estimator, mode) -> posedot.Estimates:
+    window = math.nan if estimator.window is None else estimator.window
     return posedot.Estimates.from_rows(
-        keys, rows[:, N_OUT + 1 : N_OUT + 4], rows[:, N_OUT + 4 :], rows[:, :N_OUT], rows[:, N_OUT].astype(np.int64), window, mode
+        keys, rows[:, N_OUT + 1 : N_OUT + 4], rows[:, N_OUT + 4 :], rows[:, :N_OUT], rows[:, N_OUT].astype(np.int64),
+        window, mode, estimator.window_samples or 0,
     )
+
+
+def _sample_margin(keys, samples: int) -> float:
+    """Seconds that a window of this many samples spans, from the body's median step."""
+    step = np.median(np.diff(_key_to_s(keys[-1000:]))) if len(keys) > 1 else 0.0
+    return float(samples * step) if np.isfinite(step) and step > 0 else 0.0
 
 
 @dataclass
@@ -1126,7 +1136,8 @@ class _QueryOptions:
     limit: int
     cap: int
     mode: str | None  # state: which estimator's history
-    window: float  # estimate: window to re-estimate with
+    window: float | None  # estimate: window to re-estimate with (seconds) ...
+    window_samples: int | None  # ... or samples
     est_mode: str
     instant: float | None
 
@@ -1148,8 +1159,9 @@ class _QueryOptions:
         mode = get("mode")
         if mode is not None and mode not in ("centered", "causal"):
             raise ValueError(f"mode={mode!r}: expected centered or causal")
-        window = settings.estimator.window
+        window, window_samples = settings.estimator.window, settings.estimator.window_samples
         if get("window"):
+            window_samples = None
             try:
                 window = float(get("window"))
             except ValueError:
@@ -1158,4 +1170,5 @@ class _QueryOptions:
                 raise ValueError(f"window={get('window')!r} is not a positive number of seconds")
         instant = parse_time(get("t")) if get("t") else None
         # with limit, the first N in time order are returned, so the cap cannot be exceeded
-        return cls(time_range, limit, cap if not get("limit") else math.inf, mode, window, mode or settings.estimator.modes[0], instant)
+        return cls(time_range, limit, cap if not get("limit") else math.inf, mode, window, window_samples,
+                   mode or settings.estimator.modes[0], instant)

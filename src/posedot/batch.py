@@ -9,10 +9,9 @@ import numpy as np
 
 from .quaternion import _continuous_inplace
 from .regression import N_OUT, OUT_VALID, OUTPUTS, estimate_blocks
-from .timebase import elapsed, is_ns, span, window_bounds
+from .timebase import elapsed, is_ns, sample_bounds, span, window_bounds
 from .validation import check_arrays
-
-MODES = ("centered", "causal")
+from .windows import MODES, Window  # noqa: F401  (MODES: re-exported)
 
 
 @dataclass
@@ -24,6 +23,7 @@ class Estimates:
     a_world (first and second derivative of position). sigma_* are the
     standard deviations of each component. Rows whose window is too small or
     degenerate, or that are dropouts, have valid False and NaN values.
+    window is Δt in seconds, or NaN for a window of window_samples samples.
     """
 
     t: np.ndarray
@@ -43,14 +43,15 @@ class Estimates:
     valid: np.ndarray
     window: float
     mode: str
+    window_samples: int = 0
 
     def __len__(self) -> int:
         return len(self.t)
 
     @classmethod
-    def empty(cls, n: int, window: float, mode: str, t=None) -> "Estimates":
+    def empty(cls, n: int, window: float, mode: str, t=None, window_samples: int = 0) -> "Estimates":
         vec = lambda: np.full((n, 3), np.nan)  # noqa: E731
-        kw = {f.name: vec() for f in fields(cls) if f.name not in ("t", "p", "q", "n", "valid", "window", "mode")}
+        kw = {f.name: vec() for f in fields(cls) if f.name not in _SETTINGS + ("t", "p", "q", "n", "valid")}
         return cls(
             t=np.zeros(n) if t is None else t,
             p=vec(),
@@ -59,14 +60,16 @@ class Estimates:
             valid=np.zeros(n, dtype=bool),
             window=window,
             mode=mode,
+            window_samples=window_samples,
             **kw,
         )
 
     @classmethod
-    def from_rows(cls, t, p, q, rows: np.ndarray, n, window: float, mode: str) -> "Estimates":
+    def from_rows(cls, t, p, q, rows: np.ndarray, n, window: float, mode: str, window_samples: int = 0) -> "Estimates":
         """Estimates whose fields are views into solved rows (k, N_OUT) of the regression kernel."""
         fields_out = {name: rows[:, 3 * j : 3 * j + 3] for j, name in enumerate(OUTPUTS)}
-        return cls(t=t, p=p, q=q, n=n, valid=rows[:, OUT_VALID] > 0, window=window, mode=mode, **fields_out)
+        return cls(t=t, p=p, q=q, n=n, valid=rows[:, OUT_VALID] > 0, window=window, mode=mode,
+                   window_samples=window_samples, **fields_out)
 
     def take(self, index) -> "Estimates":
         """The rows at index (an int array, slice or bool mask)."""
@@ -77,47 +80,28 @@ class Estimates:
         return type(self)(**kw)
 
     @classmethod
-    def concat(cls, parts: list["Estimates"], window: float, mode: str) -> "Estimates":
+    def concat(cls, parts: list["Estimates"], window: float, mode: str, window_samples: int = 0) -> "Estimates":
         if not parts:
-            return cls.empty(0, window, mode)
+            return cls.empty(0, window, mode, window_samples=window_samples)
         kw = {}
         for f in fields(cls):
-            if f.name in ("window", "mode"):
+            if f.name in _SETTINGS:
                 continue
             kw[f.name] = np.concatenate([getattr(p, f.name) for p in parts])
-        return cls(window=window, mode=mode, **kw)
+        return cls(window=window, mode=mode, window_samples=window_samples, **kw)
 
 
-def check_settings(window: float, mode: str, max_gap: float | None, min_samples: int) -> float:
-    """Validate estimator settings; return the effective max_gap."""
-    if not (isinstance(window, (int, float)) and np.isfinite(window) and window > 0):
-        raise ValueError(f"window must be a positive number of seconds, not {window!r}")
-    if mode not in MODES:
-        raise ValueError(f"mode must be 'centered' or 'causal', not {mode!r}")
-    if max_gap is None:
-        max_gap = float(window)
-    if not (isinstance(max_gap, (int, float)) and max_gap > 0):
-        raise ValueError(f"max_gap must be a positive number of seconds, not {max_gap!r}")
-    if not (isinstance(min_samples, (int, np.integer)) and min_samples >= 3):
-        raise ValueError(f"min_samples must be an integer >= 3 (three parameters per channel), not {min_samples!r}")
-    return float(max_gap)
-
-
-def window_reach(window: float, mode: str, ns: bool):
-    """(back, fwd): how far before and after its target a window reaches, in key units."""
-    if mode == "centered":
-        half = span(window / 2, ns)
-        return half, half
-    return span(window, ns), span(0.0, ns)
+_SETTINGS = ("window", "mode", "window_samples")
 
 
 def estimate(
     t,
     p,
     q,
-    window: float = 0.1,
+    window: float | None = None,
     mode: str = "centered",
     *,
+    window_samples: int | None = None,
     quat_order: str = "wxyz",
     max_gap: float | None = None,
     min_samples: int = 3,
@@ -129,16 +113,20 @@ def estimate(
     p: (n, 3) positions in metres, world frame (z up).
     q: (n, 4) unit quaternions rotating body -> world, [w, x, y, z] (or
        [x, y, z, w] with quat_order="xyzw"); signs may flip freely.
-    window: Δt in seconds. mode "centered" fits [t_i - Δt/2, t_i + Δt/2]
-       (the paper); "causal" fits [t_i - Δt, t_i], evaluated at t_i.
-    max_gap: a step in t longer than this splits the sequence (default: window).
+    window: Δt in seconds (default 0.1). mode "centered" fits [t_i - Δt/2, t_i + Δt/2]
+       (the paper); "causal" fits [t_i - Δt, t_i], evaluated at t_i. A sample
+       on an edge, up to the timestamps' resolution, is in (real arithmetic).
+    window_samples: instead of window, N samples: the (N-1)/2 on each side of
+       pose i ("centered", N odd), or pose i and the N-1 before it ("causal").
+    max_gap: a step in t longer than this splits the sequence (default: the
+       window; 0.1 s with window_samples).
     min_samples: fewer samples in a window give an invalid estimate.
     valid: optional (n,) bool; False marks a dropout (tracking lost), whose
        p and q are ignored and which splits the sequence.
 
     Raises InvalidPose naming the first bad sample.
     """
-    max_gap = check_settings(window, mode, max_gap, min_samples)
+    win = Window.of(window, mode, max_gap, min_samples, window_samples)
     keys, p, q, present = check_arrays(t, p, q, quat_order, valid)
     n = len(keys)
     ns = is_ns(keys)
@@ -150,14 +138,14 @@ def estimate(
     brk = np.zeros(m, dtype=bool)
     brk[:1] = True
     if m > 1:
-        brk[1:] = np.diff(k) > span(max_gap, ns)
+        brk[1:] = np.diff(k) > span(win.max_gap, ns)
         if not everywhere:
             brk[1:] |= np.diff(idx) > 1
     x = np.empty((m, 7))
     x[:, :3] = p[idx]
     x[:, 3:] = q[idx]
     _continuous_inplace(x[:, 3:])
-    rows, count = _estimate_segments(k, x, brk, float(window), mode, min_samples)
+    rows, count = _estimate_segments(k, x, brk, win)
     if not everywhere:
         full = np.full((n, N_OUT), np.nan)
         full[:, OUT_VALID] = 0.0
@@ -170,10 +158,10 @@ def estimate(
     if not everywhere:
         p_out[~present] = np.nan
         q_out[~present] = np.nan
-    return Estimates.from_rows(np.asarray(t).copy(), p_out, q_out, rows, count, float(window), mode)
+    return Estimates.from_rows(np.asarray(t).copy(), p_out, q_out, rows, count, win.seconds, mode, win.samples)
 
 
-def _estimate_segments(keys, x, brk, window, mode, min_samples):
+def _estimate_segments(keys, x, brk, win: Window):
     """Solved rows (n, N_OUT) and window counts for samples that all carry poses; brk marks segment starts."""
     n = len(keys)
     ns = is_ns(keys)
@@ -181,15 +169,19 @@ def _estimate_segments(keys, x, brk, window, mode, min_samples):
     starts_seg = np.flatnonzero(brk)
     ends_seg = np.r_[starts_seg[1:], n]
     seg_start, seg_end = starts_seg[seg], ends_seg[seg]
-    back, fwd = window_reach(window, mode, ns)
-    lo, hi = window_bounds(keys, seg_start, seg_end, back, fwd)
+    back_n, fwd_n, narrow_n = win.counts()
+    if win.by_count:
+        lo, hi = sample_bounds(seg_start, seg_end, back_n, fwd_n)
+        blk = (np.arange(n) - seg_start) // win.block()
+    else:
+        lo, hi = window_bounds(keys, seg_start, seg_end, *win.reach(ns))
+        blk = np.floor(elapsed(keys, keys[seg_start]) / win.block()).astype(np.int64)
     # blocks of targets 2 windows long, each with its own local frame
-    blk = np.floor(elapsed(keys, keys[seg_start]) / (2 * window)).astype(np.int64)
     new_block = brk.copy()
     new_block[1:] |= blk[1:] != blk[:-1]
     b_start = np.flatnonzero(new_block)
     b_end = np.r_[b_start[1:], n]
     rows = np.empty((n, N_OUT))
     unit = 1e-9 if ns else 1.0
-    estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, window / 2, min_samples, rows, 4 * numba.get_num_threads())
+    estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, win.scale, narrow_n, win.min_samples, rows, 4 * numba.get_num_threads())
     return rows, hi - lo

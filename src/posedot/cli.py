@@ -53,8 +53,12 @@ def cmd_estimate(args) -> int:
     except (CsvError, ValueError) as exc:
         print(f"posedot estimate: {exc}", file=sys.stderr)
         return 2
-    est = estimate(t, p, q, window=args.window, mode=args.mode, valid=present)
-    full = Estimates.empty(len(table.t_text), est.window, est.mode)
+    try:
+        est = estimate(t, p, q, window=args.window, window_samples=args.window_samples, mode=args.mode, valid=present)
+    except ValueError as exc:
+        print(f"posedot estimate: {exc}", file=sys.stderr)
+        return 2
+    full = Estimates.empty(len(table.t_text), est.window, est.mode, window_samples=est.window_samples)
     for name in ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha", "n", "valid"):
         getattr(full, name)[kept] = getattr(est, name)
     write_estimates_csv(args.output, table, full, imu.measure(full) if imu else None)
@@ -281,7 +285,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--topic", help="bags: the PoseStamped, TransformStamped or tf topic, e.g. /vicon/drone/pose")
     p.add_argument("--frame", help="bags, tf topics: the child frame id to take")
     p.add_argument("-o", "--output", required=True, help="CSV to write, one row per input row")
-    p.add_argument("--window", type=_positive, default=0.1, help="regression window Δt in seconds (default 0.1)")
+    win = p.add_mutually_exclusive_group()
+    win.add_argument("--window", type=_positive, help="regression window Δt in seconds (default 0.1)")
+    win.add_argument("--window-samples", type=int, metavar="N",
+                     help="instead of --window: N samples (odd when centered), for uniformly sampled data")
     p.add_argument("--mode", choices=("centered", "causal"), default="centered", help="window placement (default centered)")
     p.add_argument("--quat-order", choices=("wxyz", "xyzw"), default="wxyz", help="order of the qw..qz columns' values")
     p.add_argument("--imu-lever-arm", type=_floats(3, "--imu-lever-arm"), metavar="X,Y,Z", help="add a virtual IMU at this body-frame position (m)")

@@ -14,14 +14,15 @@ import numba
 import numpy as np
 from numba import njit
 
-from .batch import Estimates, check_settings, window_reach
+from .batch import Estimates
 from .regression import N_FEATURES, N_OUT, add_features, direct_sums, is_narrow, prefix_sums, solve_windows, solve_windows_parallel
-from .timebase import span
+from .timebase import beyond, span
 from .validation import QUAT_NORM_TOLERANCE, check_quat_order, problem_message
+from .windows import Window
 
 # per-slot integer state
-_START, _END, _NEXT, _LO, _HAS_ANCHOR, _HAS_LAST, _USED = range(7)
-_N_STATE = 7
+_START, _END, _NEXT, _LO, _HAS_ANCHOR, _HAS_LAST, _USED, _SINCE_ANCHOR = range(8)
+_N_STATE = 8
 
 #: rejection codes of push(): index into REASONS
 REASONS = ("", "nonfinite_time", "non_increasing_time", "nonfinite_position", "nonfinite_quaternion", "zero_quaternion", "non_unit_quaternion")
@@ -41,13 +42,18 @@ PARALLEL_ROWS = 1024  # estimates in one push from which the window solves run o
 
 
 @njit(cache=True)
-def _emit(b, i, hi, keys, x, pre, st, anchor_key, unit, back, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m):
+def _emit(b, i, hi, keys, x, pre, st, anchor_key, unit, win, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m):
+    back, _, rel, res, back_n, _, narrow_n, _ = win
     lo = st[b, _LO]
-    while keys[b, i] - keys[b, lo] > back:
-        lo += 1
+    if back_n >= 0:
+        while i - lo > back_n:
+            lo += 1
+    else:
+        while beyond(keys[b, i], keys[b, lo], back, rel, res):
+            lo += 1
     st[b, _LO] = lo
     kb = keys[b]
-    if is_narrow(kb, unit, lo, hi, h):
+    if is_narrow(kb, unit, lo, hi, h, narrow_n):
         direct_sums(kb, unit, x[b], lo, hi, i, 1.0 / h, o_sums[m])
         o_delta[m] = 0.0
     else:
@@ -63,16 +69,20 @@ def _emit(b, i, hi, keys, x, pre, st, anchor_key, unit, back, h, o_body, o_key, 
 
 
 @njit(cache=True)
-def _close(b, keys, x, pre, st, anchor_key, unit, back, fwd, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m):
+def _close(b, keys, x, pre, st, anchor_key, unit, win, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m):
     """Emit every pending target of slot b (windows as they are) and empty its buffer."""
+    _, fwd, rel, res, _, fwd_n, _, _ = win
     end = st[b, _END]
     hi = st[b, _NEXT] + 1
     for i in range(st[b, _NEXT], end):
         if hi < i + 1:
             hi = i + 1
-        while hi < end and keys[b, hi] - keys[b, i] <= fwd:
-            hi += 1
-        m = _emit(b, i, hi, keys, x, pre, st, anchor_key, unit, back, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
+        if fwd_n >= 0:
+            hi = min(end, i + fwd_n + 1)
+        else:
+            while hi < end and not beyond(keys[b, hi], keys[b, i], fwd, rel, res):
+                hi += 1
+        m = _emit(b, i, hi, keys, x, pre, st, anchor_key, unit, win, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
     st[b, _START] = 0
     st[b, _END] = 0
     st[b, _NEXT] = 0
@@ -83,13 +93,15 @@ def _close(b, keys, x, pre, st, anchor_key, unit, back, fwd, h, o_body, o_key, o
 
 @njit(cache=True)
 def _push(slots, t, p, q, valid, first, keys, x, pre, st, anchor_key, anchor_x, last_key, last_q,
-          unit, back, fwd, gap, reanchor_after, h, tol, centered, flush_all,
+          unit, win, gap, reanchor_after, h, tol, centered, flush_all,
           codes, o_body, o_key, o_x, o_sums, o_delta, o_n):
     """Process samples first.. in order; returns (targets emitted, index of the first sample not done).
 
     Stops early (returning that index) when a slot's buffer is full, for the
-    caller to grow the arrays and call again from there.
+    caller to grow the arrays and call again from there. win: (back, fwd, rel,
+    res, back_n, fwd_n, narrow_n, reanchor_n), see Window.reach and Window.counts.
     """
+    fwd, rel, res, fwd_n, reanchor_n = win[1], win[2], win[3], win[5], win[7]
     cap = keys.shape[1]
     inv_h = 1.0 / h
     y = np.empty(7)
@@ -97,7 +109,7 @@ def _push(slots, t, p, q, valid, first, keys, x, pre, st, anchor_key, anchor_x, 
     if flush_all:
         for b in range(st.shape[0]):
             if st[b, _USED] and st[b, _END] > st[b, _NEXT]:
-                m = _close(b, keys, x, pre, st, anchor_key, unit, back, fwd, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
+                m = _close(b, keys, x, pre, st, anchor_key, unit, win, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
             st[b, _START] = st[b, _END] = st[b, _NEXT] = st[b, _LO] = st[b, _HAS_ANCHOR] = 0
         return m, len(slots)
     for s in range(first, len(slots)):
@@ -105,7 +117,7 @@ def _push(slots, t, p, q, valid, first, keys, x, pre, st, anchor_key, anchor_x, 
         key = t[s]
         if not valid[s]:  # tracking lost: a gap
             if st[b, _END] > st[b, _NEXT]:
-                m = _close(b, keys, x, pre, st, anchor_key, unit, back, fwd, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
+                m = _close(b, keys, x, pre, st, anchor_key, unit, win, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
             else:
                 st[b, _START] = st[b, _END] = st[b, _NEXT] = st[b, _LO] = st[b, _HAS_ANCHOR] = 0
             codes[s] = _OK
@@ -156,15 +168,15 @@ def _push(slots, t, p, q, valid, first, keys, x, pre, st, anchor_key, anchor_x, 
             if dot < 0:
                 sign = -1.0
         if st[b, _END] > st[b, _START] and key - last_key[b] > gap:
-            m = _close(b, keys, x, pre, st, anchor_key, unit, back, fwd, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
+            m = _close(b, keys, x, pre, st, anchor_key, unit, win, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
         last_key[b] = key
         st[b, _HAS_LAST] = 1
         st[b, _USED] = 1
         for c in range(4):
             last_q[b, c] = sign * q[s, c] / nn
-        if centered:
-            while st[b, _NEXT] < st[b, _END] and key - keys[b, st[b, _NEXT]] > fwd:
-                m = _emit(b, st[b, _NEXT], st[b, _END], keys, x, pre, st, anchor_key, unit, back, h,
+        if centered and fwd_n < 0:
+            while st[b, _NEXT] < st[b, _END] and beyond(key, keys[b, st[b, _NEXT]], fwd, rel, res):
+                m = _emit(b, st[b, _NEXT], st[b, _END], keys, x, pre, st, anchor_key, unit, win, h,
                           o_body, o_key, o_x, o_sums, o_delta, o_n, m)
                 st[b, _NEXT] += 1
         j = st[b, _END]
@@ -174,7 +186,13 @@ def _push(slots, t, p, q, valid, first, keys, x, pre, st, anchor_key, anchor_x, 
         for c in range(4):
             x[b, j, 3 + c] = last_q[b, c]
         st[b, _END] = j + 1
-        if not st[b, _HAS_ANCHOR] or key - anchor_key[b] > reanchor_after:
+        st[b, _SINCE_ANCHOR] += 1
+        if reanchor_n > 0:
+            stale = st[b, _SINCE_ANCHOR] > reanchor_n
+        else:
+            stale = key - anchor_key[b] > reanchor_after
+        if not st[b, _HAS_ANCHOR] or stale:
+            st[b, _SINCE_ANCHOR] = 0
             anchor_key[b] = key
             for c in range(7):
                 anchor_x[b, c] = x[b, j, c]
@@ -189,8 +207,14 @@ def _push(slots, t, p, q, valid, first, keys, x, pre, st, anchor_key, anchor_x, 
             for c in range(7):
                 y[c] = x[b, j, c] - anchor_x[b, c]
             add_features((key - anchor_key[b]) * unit * inv_h, y, 1.0, pre[b, j + 1])
+        if centered and fwd_n >= 0:  # a sample window is complete with its fwd_n-th sample
+            while st[b, _END] - 1 - st[b, _NEXT] >= fwd_n:
+                i = st[b, _NEXT]
+                m = _emit(b, i, i + fwd_n + 1, keys, x, pre, st, anchor_key, unit, win, h,
+                          o_body, o_key, o_x, o_sums, o_delta, o_n, m)
+                st[b, _NEXT] += 1
         if not centered:
-            m = _emit(b, j, j + 1, keys, x, pre, st, anchor_key, unit, back, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
+            m = _emit(b, j, j + 1, keys, x, pre, st, anchor_key, unit, win, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m)
             st[b, _NEXT] = j + 1
         st[b, _START] = min(st[b, _LO], st[b, _NEXT])
     return m, len(slots)
@@ -204,16 +228,20 @@ class MultiStreamingEstimator:
     slot of each, and a rejection code per pose (see REASONS; 0 accepted).
     """
 
-    def __init__(self, slots: int, window: float = 0.1, mode: str = "centered", *, ns: bool = False,
-                 quat_order: str = "wxyz", max_gap: float | None = None, min_samples: int = 3, capacity: int = 256):
-        self.max_gap = check_settings(window, mode, max_gap, min_samples)
+    def __init__(self, slots: int, window: float | None = None, mode: str = "centered", *, ns: bool = False,
+                 window_samples: int | None = None, quat_order: str = "wxyz", max_gap: float | None = None,
+                 min_samples: int = 3, capacity: int = 256):
+        win = Window.of(window, mode, max_gap, min_samples, window_samples)
         check_quat_order(quat_order)
-        self.window, self.mode, self.ns, self.quat_order, self.min_samples = float(window), mode, ns, quat_order, min_samples
-        self._h = self.window / 2
+        self.window, self.window_samples, self.max_gap = win.seconds, win.samples, win.max_gap
+        self.mode, self.ns, self.quat_order, self.min_samples = mode, ns, quat_order, min_samples
+        self._h = win.scale
         self._unit = 1e-9 if ns else 1.0
-        self._back, self._fwd = window_reach(self.window, mode, ns)
+        back_n, fwd_n, narrow_n = win.counts()
+        reanchor_n = win.block() if win.by_count else -1
+        self._win = (*win.reach(ns), back_n, fwd_n, narrow_n, reanchor_n)
         self._gap = span(self.max_gap, ns)
-        self._reanchor_after = span(2 * self.window, ns)
+        self._reanchor_after = span(0.0 if win.by_count else win.block(), ns)
         kd = np.int64 if ns else np.float64
         self._keys = np.zeros((slots, capacity), dtype=kd)
         self._x = np.zeros((slots, capacity, 7))
@@ -275,7 +303,7 @@ class MultiStreamingEstimator:
             o_n = np.empty(room, np.int64)
             m, first = _push(
                 slots, t, p, q, valid, first, self._keys, self._x, self._pre, self._st, self._anchor_key, self._anchor_x,
-                self._last_key, self._last_q, self._unit, self._back, self._fwd, self._gap, self._reanchor_after, self._h,
+                self._last_key, self._last_q, self._unit, self._win, self._gap, self._reanchor_after, self._h,
                 QUAT_NORM_TOLERANCE, self.mode == "centered", flush_all, codes, o_body, o_key, o_x, o_sums, o_delta, o_n,
             )
             parts.append((o_body[:m], o_key[:m], o_x[:m], o_sums[:m], o_delta[:m], o_n[:m]))
@@ -291,5 +319,5 @@ class MultiStreamingEstimator:
             solve_windows_parallel(sums, delta, np.ascontiguousarray(xx[:, 3:]), self._h, self.min_samples, rows, numba.get_num_threads())
         elif len(key):
             solve_windows(sums, delta, np.ascontiguousarray(xx[:, 3:]), self._h, self.min_samples, rows)
-        est = Estimates.from_rows(key, xx[:, :3], xx[:, 3:], rows, count, self.window, self.mode)
+        est = Estimates.from_rows(key, xx[:, :3], xx[:, 3:], rows, count, self.window, self.mode, self.window_samples)
         return body, est, codes

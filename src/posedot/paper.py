@@ -3,10 +3,20 @@
 The tests' oracle and the benchmarks' baseline: written line by line from the
 paper, in plain Python, sharing no code with the rest of
 posedot. Quaternions [q0, q1, q2, q3] = [w, x, y, z], Hamilton product.
+
+The paper's windows are intervals of real numbers. Stored float timestamps
+are rounded to an ulp of |t|, so `within` takes a sample that far from an
+edge as on it: the one rule of posedot.timebase, written out again here.
 """
 
 from __future__ import annotations
 
+
+
+def within(t, lo, hi):
+    """lo <= t <= hi in real numbers, given float stamps each rounded to half an ulp (2 eps |t| of slack)."""
+    slack = 2 * 2.0**-52 * max(abs(t), abs(lo), abs(hi))
+    return lo - slack <= t <= hi + slack
 
 
 def motion_regression_1d(xs, ts, t):
@@ -73,7 +83,7 @@ def pose_time_sequence_regression(T, dt):
     """Algorithm 3. T: list of (p, q, t). Returns a list of (v, omega, a, alpha)."""
     out = []
     for p_i, q_i, t_i in T:
-        window = [(p, q, t) for p, q, t in T if t_i - dt / 2 <= t <= t_i + dt / 2]
+        window = [(p, q, t) for p, q, t in T if within(t, t_i - dt / 2, t_i + dt / 2)]
         out.append(motion_regression_6d(window, t_i, q_i))
     return out
 
@@ -82,7 +92,7 @@ def causal_regression(T, dt):
     """Algorithm 3 with the causal window [t_i - dt, t_i] (posedot's mode="causal")."""
     out = []
     for p_i, q_i, t_i in T:
-        window = [(p, q, t) for p, q, t in T if t_i - dt <= t <= t_i]
+        window = [(p, q, t) for p, q, t in T if within(t, t_i - dt, t_i)]
         out.append(motion_regression_6d(window, t_i, q_i))
     return out
 
@@ -91,7 +101,7 @@ def world_derivatives(T, dt):
     """First and second derivative of position (Algorithm 1 on x, y, z), centred window."""
     out = []
     for _, _, t_i in T:
-        window = [(p, t) for p, _, t in T if t_i - dt / 2 <= t <= t_i + dt / 2]
+        window = [(p, t) for p, _, t in T if within(t, t_i - dt / 2, t_i + dt / 2)]
         out.append(tuple(motion_regression_1d([w[0][k] for w in window], [w[1] for w in window], t_i) for k in range(3)))
     return out
 

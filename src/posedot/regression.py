@@ -98,13 +98,16 @@ def direct_sums(keys, unit, x, lo, hi, i, inv_h, out):
 
 
 @njit(cache=True)
-def is_narrow(keys, unit, lo, hi, h):
-    """A window spanning less than half the nominal one (h = window / 2)."""
+def is_narrow(keys, unit, lo, hi, h, narrow_n):
+    """A window spanning less than half the nominal one: h = window / 2 seconds, or fewer
+    than narrow_n samples for a sample window (narrow_n > 0)."""
+    if narrow_n > 0:
+        return hi - lo < narrow_n
     return (keys[hi - 1] - keys[lo]) * unit < h
 
 
 @njit(cache=True, error_model="numpy")
-def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, min_samples, out):
+def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, narrow_n, min_samples, out):
     inv_h = 1.0 / h
     width = 0
     per = 0
@@ -122,7 +125,7 @@ def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, min_
         prefix_sums(keys, unit, x, base, hi[i1 - 1], keys[anchor], x[anchor], inv_h, pre)
         for i in range(i0, i1):
             r = i - i0
-            if is_narrow(keys, unit, lo[i], hi[i], h):
+            if is_narrow(keys, unit, lo[i], hi[i], h, narrow_n):
                 direct_sums(keys, unit, x, lo[i], hi[i], i, inv_h, sums[r])
                 delta[r] = 0.0
             else:
@@ -133,7 +136,7 @@ def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, min_
 
 
 @njit(cache=True, parallel=True)
-def estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, h, min_samples, out, chunks):
+def estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, h, narrow_n, min_samples, out, chunks):
     """Solve every target of every block; out: (n, N_OUT). Chunks of blocks run in parallel.
 
     A block's targets share an anchor (its middle sample); its windows are
@@ -142,7 +145,7 @@ def estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, h, min_samples, out, 
     nb = len(b_start)
     chunks = max(1, min(nb, chunks))
     for c in prange(chunks):
-        _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, c * nb // chunks, (c + 1) * nb // chunks, h, min_samples, out)
+        _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, c * nb // chunks, (c + 1) * nb // chunks, h, narrow_n, min_samples, out)
 
 
 @njit(cache=True)

@@ -6,10 +6,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .batch import Estimates, check_settings
+from .batch import Estimates
 from .errors import InvalidPose
 from .multistream import MultiStreamingEstimator, rejection
 from .validation import check_quat_order
+from .windows import Window
 
 
 @dataclass(frozen=True)
@@ -39,8 +40,9 @@ class StreamingEstimator:
 
     Same settings and same results as :func:`posedot.estimate` on the same
     poses. In "centered" mode pose i's estimate is emitted once a pose more
-    than window/2 later arrives (or at a gap, or at flush); in "causal" mode
-    each push emits its own pose's estimate at once.
+    than window/2 later arrives (with window_samples=N: once the (N-1)/2-th
+    pose after it arrives), or at a gap, or at flush; in "causal" mode each
+    push emits its own pose's estimate at once.
 
     The window sums are prefix sums in a local time frame (anchor and scale);
     the anchor moves to the newest pose every 2 windows and the sums of the
@@ -51,16 +53,17 @@ class StreamingEstimator:
 
     def __init__(
         self,
-        window: float = 0.1,
+        window: float | None = None,
         mode: str = "centered",
         *,
+        window_samples: int | None = None,
         quat_order: str = "wxyz",
         max_gap: float | None = None,
         min_samples: int = 3,
     ):
-        self.max_gap = check_settings(window, mode, max_gap, min_samples)
+        win = Window.of(window, mode, max_gap, min_samples, window_samples)
         check_quat_order(quat_order)
-        self.window = float(window)
+        self.window, self.window_samples, self.max_gap = win.seconds, win.samples, win.max_gap
         self.mode = mode
         self.quat_order = quat_order
         self.min_samples = min_samples
@@ -121,13 +124,15 @@ class StreamingEstimator:
         if self._engine is None:
             self._ns = ns
             self._engine = MultiStreamingEstimator(
-                1, window=self.window, mode=self.mode, ns=ns, quat_order=self.quat_order,
+                1, window=None if self.window_samples else self.window, mode=self.mode, ns=ns,
+                window_samples=self.window_samples or None, quat_order=self.quat_order,
                 max_gap=self.max_gap, min_samples=self.min_samples, capacity=64,
             )
         return self._engine
 
     def _empty(self) -> Estimates:
-        return Estimates.empty(0, self.window, self.mode, t=np.zeros(0, dtype=np.int64 if self._ns else np.float64))
+        t = np.zeros(0, dtype=np.int64 if self._ns else np.float64)
+        return Estimates.empty(0, self.window, self.mode, t=t, window_samples=self.window_samples)
 
     def _structure(self, t, p, q, base: int, rejected: list):
         """Well-formed samples as arrays: (their indices, keys, p (m,3), q (m,4))."""

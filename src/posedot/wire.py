@@ -199,7 +199,7 @@ def state_dicts(body: str, est, imu=None, json_safe: bool = False) -> list[dict]
             msg[name] = row[edges[k] : edges[k + 1]]
         msg["n"] = ns[i]
         msg["valid"] = valid[i]
-        msg["window"] = est.window
+        msg["window"] = est.window if (math.isfinite(est.window) or not json_safe) else None  # NaN: a sample window
         msg["mode"] = est.mode
         if imu is not None:
             msg["imu"] = {"accel": row[edges[-3] : edges[-2]], "gyro": row[edges[-2] : edges[-1]]}
