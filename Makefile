@@ -31,6 +31,7 @@ offline: install
 	@if [ -d "$(BROAD)" ]; then for f in "$(BROAD)"/*.csv; do $(BIN)/posedot compare "$$f"; done; fi
 
 test: install
+	$(BIN)/ruff check src service tests scripts
 	$(BIN)/python -m pytest
 
 bench: install

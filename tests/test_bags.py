@@ -6,6 +6,7 @@ import pytest
 import posedot
 from posedot.csvio import CsvError, read_poses
 from posedot.synthetic import jittered_times, truth
+
 from test_cli import read, run
 
 rosbags = pytest.importorskip("rosbags")

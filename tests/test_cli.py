@@ -74,8 +74,15 @@ def test_ns_times_xyzw_and_causal(tmp_path):
     col = header.index("v_x")
     got = np.array([float(r[col]) for r in rows])
     np.testing.assert_allclose(got[est.valid], est.v[est.valid, 0], rtol=1e-9, atol=1e-12)
-    # named columns in another order are found by name
+    # named columns in another order are found by name: the same numbers
     run("estimate", src, "-o", tmp_path / "o3.csv")
+    header3, rows3 = read(tmp_path / "o3.csv")
+    assert header3[0] == "t_ns" and [int(r[0]) for r in rows3] == t_ns.tolist()
+    centred = posedot.estimate(t_ns, tr["p"], tr["q"])
+    for name in ("v", "omega", "a", "alpha"):
+        for k, axis in enumerate("xyz"):
+            got3 = np.array([float(r[header3.index(f"{name}_{axis}")]) for r in rows3])
+            np.testing.assert_allclose(got3, getattr(centred, name)[:, k], rtol=1e-9, atol=1e-12, err_msg=f"{name}_{axis}")
 
 
 def test_malformed_row_stops_with_line_or_is_skipped(tmp_path):

@@ -111,7 +111,9 @@ def test_packed_state_messages_equal_the_reference_dicts(ns, with_imu):
     ref = wire.state_dicts("body-1", est, imu)
     got = [msgpack.unpackb(x) for x in wire.pack_states_many(est, [wire.body_entry("body-1")] * len(est), imu)]
     assert repr(got) == repr(ref)  # repr: NaN equals NaN, and float64 survives exactly
-    frame = msgpack.unpackb(wire.pack_frame_state(est.t[5].item(), est.mode, [wire.name_bytes("body-1")], wire.pack_states_many(est.take(slice(5, 6)), [wire.body_entry("body-1")], None if imu is None else type(imu)(imu.accel[5:6], imu.gyro[5:6]))))
+    imu5 = None if imu is None else type(imu)(imu.accel[5:6], imu.gyro[5:6])
+    states5 = wire.pack_states_many(est.take(slice(5, 6)), [wire.body_entry("body-1")], imu5)
+    frame = msgpack.unpackb(wire.pack_frame_state(est.t[5].item(), est.mode, [wire.name_bytes("body-1")], states5))
     assert repr(frame["bodies"]["body-1"]) == repr(ref[5]) and frame[("t_ns" if ns else "t")] == est.t[5].item()
 
 

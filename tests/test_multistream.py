@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 import posedot
-from helpers import FIELDS, noisy, rel_err
 from posedot.multistream import PARALLEL_ROWS, REASONS, MultiStreamingEstimator
 from posedot.synthetic import jittered_times, truth
+
+from helpers import FIELDS, noisy, rel_err
 
 
 def _bodies(k=5, n=400, seed=0):

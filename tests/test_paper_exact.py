@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from posedot import paper as oracle
 import posedot
-from helpers import rel_err
+from posedot import paper as oracle
 from posedot import quaternion as quat
 from posedot.synthetic import jittered_times, truth
+
+from helpers import rel_err
 
 # Paper-exact means: max |difference| <= 1e-9 * max |value| over the sequence.
 TOL = 1e-9

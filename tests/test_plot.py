@@ -3,6 +3,7 @@
 import struct
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from test_cli import run
@@ -41,3 +42,32 @@ def test_plot_without_reference_and_bad_input(tmp_path):
     assert _png_size(fig)[1] > 800
     proc = run("plot", DATA / "broad_07_excerpt.csv", "-o", fig, check=False)
     assert proc.returncode == 2 and "not a posedot estimate file" in proc.stderr
+
+
+def test_each_panel_draws_the_estimates_and_their_bands(tmp_path):
+    from posedot.csvio import read_pose_csv
+    from posedot.plot import AXES, QUANTITIES, draw
+
+    result = tmp_path / "r.csv"
+    run("estimate", DATA / "broad_07_excerpt.csv", "-o", result, "--window", "0.03", "--imu-lever-arm", "0,0,0")
+    fig, figures = draw(result, DATA / "broad_07_excerpt.csv")
+    axes = fig.axes
+    assert len(axes) == len(QUANTITIES) + 2 and set(figures) == {"gyroscope vs ω", "accelerometer vs virtual IMU specific force"}
+    cols = np.genfromtxt(result, delimiter=",", names=True)
+    valid = cols["valid"] > 0
+    tab = read_pose_csv(DATA / "broad_07_excerpt.csv")
+    t = tab.t - tab.t.min()
+    for ax, (name, title, _) in zip(axes, QUANTITIES):
+        assert ax.get_title() == f"{title}, ±2σ band"
+        lines = ax.get_lines()
+        assert [ln.get_label() for ln in lines] == list(AXES)
+        for ln, c in zip(lines, AXES):
+            y = np.where(valid, cols[f"{name}_{c}"], np.nan)
+            np.testing.assert_allclose(ln.get_xdata(), t, rtol=0, atol=1e-9)
+            np.testing.assert_array_equal(ln.get_ydata(), y)
+        tops = [max(path.vertices[:, 1].max() for path in band.get_paths()) for band in ax.collections]
+        want = [np.nanmax(np.where(valid, cols[f"{name}_{c}"] + 2 * cols[f"sigma_{name}_{c}"], np.nan)) for c in AXES]
+        np.testing.assert_allclose(tops, want, rtol=1e-12)
+    gyro_title = axes[len(QUANTITIES)].get_title()
+    rms = figures["gyroscope vs ω"]["rms"]
+    assert gyro_title.startswith("gyroscope vs ω") and f"x {rms[0]:.3f}" in gyro_title

@@ -5,9 +5,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import posedot
-from helpers import noisy
 from posedot import quaternion as quat
 from posedot.synthetic import jittered_times, truth
+
+from helpers import noisy
 
 BODY = ("v", "omega", "a", "alpha")
 # Invariance holds to rounding: compare at 1e-9 of each quantity's scale.

@@ -10,14 +10,15 @@ import pytest
 import zenoh
 
 import posedot
-from helpers import noisy
 from posedot.synthetic import jittered_times, truth
 from posedot_service import Service, load_settings
-from zenoh_helpers import Collector, config, endpoint, free_port, get, wait_for
+
+from helpers import noisy
+from zenoh_helpers import Collector, config, endpoint, free_port, get, settle, wait_for
 
 MP = zenoh.Encoding("application/msgpack")
 JS = zenoh.Encoding.APPLICATION_JSON
-FIELDS = ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega")
+FIELDS = ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha")
 
 
 @pytest.fixture
@@ -35,7 +36,7 @@ def lab(tmp_path):
         service = Service(settings, srv_session, stamped_by_zenoh=True)
         service.start()
         client = zenoh.open(config(connect=endpoint(port)))
-        time.sleep(0.3)
+        settle(client)
         made.append((service, srv_session, client))
         return service, client
 
@@ -55,20 +56,29 @@ def _poses(n=300, rate=200.0, seed=0):
 
 
 def _check_against_batch(msgs, t, p, q, window, mode):
-    assert [m["t"] for m in msgs] == t.tolist()  # every pose, once, in order, t as carried
+    """Every field of every state against posedot.estimate on the same poses."""
+    tkey = "t_ns" if t.dtype.kind == "i" else "t"
+    assert [m[tkey] for m in msgs] == t.tolist()  # every pose, once, in order, t as carried (exact)
+    assert all(type(m[tkey]) is (int if tkey == "t_ns" else float) for m in msgs)
     ref = posedot.estimate(t, p, q, window=window, mode=mode)
     assert [m["valid"] for m in msgs] == ref.valid.tolist()
+    assert [m["n"] for m in msgs] == ref.n.tolist()
+    assert all(m["window"] == window and m["mode"] == mode for m in msgs)
+    np.testing.assert_array_equal(np.array([m["p"] for m in msgs]), p)  # positions pass through untouched
+    got_q = np.array([m["q"] for m in msgs])  # unit, and sign-continuous: q up to sign, to rounding
+    np.testing.assert_allclose(got_q * np.sign(np.sum(got_q * q, axis=1))[:, None], q / np.linalg.norm(q, axis=1)[:, None], rtol=0, atol=1e-12)
     for k in FIELDS:
         got = np.array([m[k] for m in msgs], dtype=float)
-        scale = np.nanmax(np.abs(getattr(ref, k)))
-        assert np.nanmax(np.abs(got - getattr(ref, k))) <= 1e-9 * scale, k
-    assert [m["n"] for m in msgs] == ref.n.tolist()
+        want = getattr(ref, k)
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=k)
+        scale = np.nanmax(np.abs(want))
+        assert np.nanmax(np.abs(got - want)) <= 1e-9 * scale, k
 
 
 def test_estimates_over_zenoh_equal_core_batch(lab):
     service, client = lab({"ESTIMATOR__MODES": '["centered", "causal"]', "ESTIMATOR__WINDOW": "0.05"})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses()
     t2, p2, q2 = _poses(seed=1)
     pub_a = client.declare_publisher("mocap/drone1/pose", encoding=MP)
@@ -89,20 +99,17 @@ def test_estimates_over_zenoh_equal_core_batch(lab):
 def test_batches_frames_ns_and_xyzw(lab):
     service, client = lab({"INPUT__QUAT_ORDER": "xyzw", "ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=200)
     t_ns = (np.round((t - 1_700_000_000.0) * 1e9)).astype(np.int64) + 1_700_000_000 * 10**9
     xyzw = q[:, [1, 2, 3, 0]]
     for a in range(0, 200, 50):  # batch messages, column by column, with int ns times
         client.put("mocap/batched/pose", msgpack.packb({"t_ns": t_ns[a : a + 50].tolist(), "p": p[a : a + 50].tolist(), "q": xyzw[a : a + 50].tolist()}), encoding=MP)
     for i in range(200):  # frames of two bodies
-        client.put("mocap/frame", msgpack.packb({"t": float(t[i]), "bodies": {"f1": {"p": p[i].tolist(), "q": xyzw[i].tolist()}, "f2": {"p": (p[i] + 1).tolist(), "q": xyzw[i].tolist()}}}), encoding=MP)
+        bodies = {"f1": {"p": p[i].tolist(), "q": xyzw[i].tolist()}, "f2": {"p": (p[i] + 1).tolist(), "q": xyzw[i].tolist()}}
+        client.put("mocap/frame", msgpack.packb({"t": float(t[i]), "bodies": bodies}), encoding=MP)
     wait_for(lambda: all(len(out.messages(b)) == 200 for b in ("batched", "f1", "f2")), what="estimates")
-    batched = out.messages("batched")
-    assert [m["t_ns"] for m in batched] == t_ns.tolist()
-    ref = posedot.estimate(t_ns, p, q, window=0.1, mode="causal")
-    got = np.array([m["omega"] for m in batched])
-    assert np.nanmax(np.abs(got - ref.omega)) <= 1e-9 * np.nanmax(np.abs(ref.omega))
+    _check_against_batch(out.messages("batched"), t_ns, p, q, 0.1, "causal")
     _check_against_batch(out.messages("f1"), t, p, q, 0.1, "causal")
     _check_against_batch(out.messages("f2"), t, p + 1, q, 0.1, "causal")
 
@@ -110,7 +117,7 @@ def test_batches_frames_ns_and_xyzw(lab):
 def test_bad_input_is_counted_and_loses_no_valid_sample(lab):
     service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=200)
     bad = [
         (b"\xc1\xc1garbage", MP),
@@ -144,7 +151,7 @@ def test_bad_input_is_counted_and_loses_no_valid_sample(lab):
 def test_queries_latest_range_limit_cap_and_reestimate(lab):
     service, client = lab({"ESTIMATOR__MODES": '["causal", "centered"]', "HISTORY__QUERY_CAP": "150"})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=300)
     for body, shift in (("a", 0.0), ("b", 1.0)):
         client.put(f"mocap/{body}/pose", msgpack.packb({"t": t.tolist(), "p": (p + shift).tolist(), "q": q.tolist()}), encoding=MP)
@@ -195,12 +202,13 @@ def test_queries_latest_range_limit_cap_and_reestimate(lab):
 def test_max_bodies_and_allow_list(lab):
     service, client = lab({"HISTORY__MAX_BODIES": "2", "ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=20)
     for body in ("one", "two", "three", "four"):
         client.put(f"mocap/{body}/pose", msgpack.packb({"t": t.tolist(), "p": p.tolist(), "q": q.tolist()}), encoding=MP)
     wait_for(lambda: len(out.messages("two")) == 20, what="estimates")
-    time.sleep(0.2)
+    wait_for(lambda: service.status()["counters"]["rejected_body_samples"] == 40, what="the refused bodies' samples counted")
+    settle(client)  # anything put for them would have arrived before this round trip's reply
     assert not out.messages("three") and not out.messages("four")
     (_, status), = get(client, "posedot/@status")[0]
     assert set(status["bodies"]) == {"one", "two"} and status["counters"]["rejected_body_samples"] == 40
@@ -210,7 +218,7 @@ def test_max_bodies_and_allow_list(lab):
 def test_dropouts_split_the_stream_and_the_reestimates(lab, ns):
     service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=100)
     if ns:
         t = np.round(t * 1e9).astype(np.int64)
@@ -238,18 +246,18 @@ def test_full_queue_drops_and_counts_then_recovers(lab):
     # a queue of 5 and a stalled worker: the burst overflows, is counted, and the service goes on
     service, client = lab({"QUEUE__SIZE": "5", "ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=60)
     with service._lock:  # the worker blocks on the lock as soon as it has a batch
         for i in range(50):
             client.put("mocap/burst/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
-        time.sleep(1.0)  # the rest waits in zenoh's channel; the worker's next take finds it all
+        time.sleep(1.0)  # a stall of the worker, not a wait on a result: the rest lands in zenoh's channel meanwhile
     dropped = wait_for(lambda: get(client, "posedot/@status")[0][0][1]["queue"]["dropped"], what="counted drops")
     assert 0 < dropped < 50
     wait_for(lambda: len(out.messages("burst")) == 50 - dropped, what="what the queue held")
-    for i in range(50, 60):  # at a pace the worker keeps up with: nothing more is dropped
+    for i in range(50, 60):  # one at a time, each estimated before the next: nothing more is dropped
         client.put("mocap/burst/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
-        time.sleep(0.05)
+        wait_for(lambda i=i: len(out.messages("burst")) == i + 1 - dropped, what=f"the estimate of pose {i}")
     wait_for(lambda: len(out.messages("burst")) == 60 - dropped, what=f"estimates after the burst (dropped {dropped})")
     (_, status), = get(client, "posedot/@status")[0]
     assert status["queue"]["dropped"] == dropped and status["bodies"]["burst"]["published"] == 60 - dropped
@@ -258,7 +266,7 @@ def test_full_queue_drops_and_counts_then_recovers(lab):
 def test_block_policy_pushes_back_instead_of_dropping(lab):
     service, client = lab({"QUEUE__SIZE": "5", "QUEUE__POLICY": "block", "ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=200)
     for i in range(200):
         client.put("mocap/steady/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
@@ -271,7 +279,7 @@ def test_block_policy_pushes_back_instead_of_dropping(lab):
 def test_status_latency_since_counts_only_later_arrivals(lab):
     service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=120)
 
     def put(rows):
@@ -281,7 +289,7 @@ def test_status_latency_since_counts_only_later_arrivals(lab):
     put(range(50))
     wait_for(lambda: len(out.messages("late")) == 50, what="the first estimates")
     between = time.time()  # every sample so far has arrived and been estimated
-    time.sleep(0.05)
+    wait_for(lambda: time.time() > between + 0.01, what="the clock past `between`")  # later arrivals stamped after it
     put(range(50, 120))
     wait_for(lambda: len(out.messages("late")) == 120, what="every estimate")
     (_, every), = get(client, "posedot/@status")[0]
@@ -301,7 +309,7 @@ def test_ros2_pose_stamped_over_rmw_zenoh_keys(lab):
 
     service, client = lab({"ROS2__ENABLED": "true", "ROS2__DOMAIN": "3", "ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=150)
     t_ns = np.round(t * 1e9).astype(np.int64)
     for hash_chunk in ("TypeHashNotSupported",):
@@ -310,10 +318,7 @@ def test_ros2_pose_stamped_over_rmw_zenoh_keys(lab):
             client.put(key, ros2.encode_pose_stamped(int(t_ns[i]), "world", p[i], q[i]), encoding=zenoh.Encoding.APPLICATION_CDR)
     client.put("3/vicon/quad7/pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_00", b"\x00\x01\x00\x00garbage")
     wait_for(lambda: len(out.messages("quad7")) == 150, what="estimates from ROS 2 poses")
-    got = out.messages("quad7")
-    assert [m["t_ns"] for m in got] == t_ns.tolist()
-    ref = posedot.estimate(t_ns, p, q, window=0.1, mode="causal")
-    assert np.nanmax(np.abs(np.array([m["omega"] for m in got], dtype=float) - ref.omega)) <= 1e-9 * np.nanmax(np.abs(ref.omega))
+    _check_against_batch(out.messages("quad7"), t_ns, p, q, 0.1, "causal")
     (_, status), = get(client, "posedot/@status")[0]
     assert status["bodies"]["quad7"]["rejected"] == {"cdr": 1}
 
@@ -331,7 +336,7 @@ def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
         got.setdefault(str(sample.key_expr), []).append((sample.payload.to_bytes(), sample.attachment.to_bytes(), str(sample.encoding)))
 
     sub = client.declare_subscriber("0/posedot/**", on)
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=60)
     client.put("mocap/r1/pose", msgpack.packb({"t": t.tolist(), "p": p.tolist(), "q": q.tolist()}), encoding=MP)
     twist_key = ros2.topic_key(0, "/posedot/r1/twist", ros2.TWIST_STAMPED)
@@ -342,14 +347,33 @@ def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
     for name in (ros2.POSE_STAMPED, ros2.TWIST_STAMPED, ros2.ACCEL_STAMPED, ros2.IMU):
         assert ros2.TYPE_HASH[name] == ts.hash_rihs01(name)
     valid = np.flatnonzero(ref.valid)
-    msgs = [ts.deserialize_cdr(payload, ros2.TWIST_STAMPED) for payload, _, _ in got[twist_key]]
-    np.testing.assert_allclose([[m.twist.angular.x, m.twist.angular.y, m.twist.angular.z] for m in msgs], ref.omega[valid], rtol=0, atol=1e-9)
-    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs] == [int(round(x * 1e9)) for x in t[valid]]
-    assert msgs[0].header.frame_id == "r1"
-    seqs = [int.from_bytes(att[:8], "little", signed=True) for _, att, _ in got[twist_key]]
-    assert seqs == list(range(1, len(valid) + 1)) and all(len(att) == 33 and att[16] == 16 for _, att, _ in got[twist_key])
-    imu = ts.deserialize_cdr(got[imu_key][0][0], ros2.IMU)
-    assert imu.header.frame_id == "r1_imu" and imu.orientation_covariance[0] == -1.0
+    stamps = [int(round(x * 1e9)) for x in t[valid]]
+    vec = lambda v: [v.x, v.y, v.z]  # noqa: E731
+    accel_key = ros2.topic_key(0, "/posedot/r1/accel", ros2.ACCEL_STAMPED)
+    wait_for(lambda: len(got.get(accel_key, [])) == len(valid), what="AccelStamped messages")
+    for key, msgtype, linear, angular in ((twist_key, ros2.TWIST_STAMPED, "v", "omega"), (accel_key, ros2.ACCEL_STAMPED, "a", "alpha")):
+        msgs = [ts.deserialize_cdr(payload, msgtype) for payload, _, _ in got[key]]
+        body = [m.twist if msgtype == ros2.TWIST_STAMPED else m.accel for m in msgs]
+        for field, name in ((lambda b: b.linear, linear), (lambda b: b.angular, angular)):
+            want = getattr(ref, name)[valid]
+            np.testing.assert_allclose([vec(field(b)) for b in body], want, rtol=0, atol=1e-9 * np.abs(want).max(), err_msg=f"{msgtype} {name}")
+        assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs] == stamps
+        assert all(m.header.frame_id == "r1" for m in msgs)
+        seqs = [int.from_bytes(att[:8], "little", signed=True) for _, att, _ in got[key]]
+        assert seqs == list(range(1, len(valid) + 1)) and all(len(att) == 33 and att[16] == 16 for _, att, _ in got[key])
+        assert all(enc == "application/cdr" for _, _, enc in got[key])
+    reading = posedot.VirtualImu(lever_arm=[0.1, 0, 0]).measure(ref)
+    imus = [ts.deserialize_cdr(payload, ros2.IMU) for payload, _, _ in got[imu_key]]
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in imus] == stamps
+    assert all(m.header.frame_id == "r1_imu" for m in imus)
+    q_ros = np.array([[m.orientation.w, m.orientation.x, m.orientation.y, m.orientation.z] for m in imus])
+    q_ref = ref.q[valid] / np.linalg.norm(ref.q[valid], axis=1)[:, None]
+    np.testing.assert_allclose(q_ros * np.sign(np.sum(q_ros * q_ref, axis=1))[:, None], q_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose([vec(m.angular_velocity) for m in imus], reading.gyro[valid], rtol=0, atol=1e-9 * np.abs(reading.gyro[valid]).max())
+    np.testing.assert_allclose([vec(m.linear_acceleration) for m in imus], reading.accel[valid], rtol=0, atol=1e-9 * np.abs(reading.accel[valid]).max())
+    diag = np.array([[m.angular_velocity_covariance[k] for k in (0, 4, 8)] for m in imus])
+    np.testing.assert_allclose(diag, ref.sigma_omega[valid] ** 2, rtol=1e-8, atol=0)  # streaming vs batch σ: ~1e-9
+    assert all(m.orientation_covariance[0] == -1.0 and not any(m.linear_acceleration_covariance) for m in imus)  # as documented today
     tokens = sorted(str(r.ok.key_expr) for r in client.liveliness().get("@ros2_lv/0/**") if r.ok)
     assert any("/NN/%/%/posedot" in k for k in tokens)
     assert any("/MP/%/%/posedot/%posedot%r1%twist/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_" in k for k in tokens)
@@ -371,7 +395,7 @@ def test_frames_in_frame_states_out_equal_per_body_states_and_core_batch(lab):
     service, client = lab({"ESTIMATOR__MODES": '["causal"]', "IMU": '{"f3": {"lever_arm": [0.1, 0.0, -0.02]}}'})
     _sub, frames = _frame_states(client)
     own = Collector(client, "posedot/f1/state")  # f2 and f3 have no subscriber of their own
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=200)
     for i in range(200):
         bodies = {"f1": {"p": p[i].tolist(), "q": q[i].tolist()}, "f2": {"p": (p[i] + 1).tolist(), "q": q[i].tolist()},
@@ -411,13 +435,27 @@ def test_a_late_subscriber_to_a_body_gets_its_states(lab, monkeypatch):
         for i in rows:
             client.put("mocap/frame", msgpack.packb({"t": float(t[i]), "bodies": {"late": {"p": p[i].tolist(), "q": q[i].tolist()}}}), encoding=MP)
 
+    def counts():
+        body = service.status()["bodies"].get("late", {})
+        return body.get("estimated", 0), body.get("published", 0)
+
     send(range(100))
-    wait_for(lambda: get(client, "posedot/late/state")[0], what="the first estimates")
-    time.sleep(0.4)  # past the grace period: nobody subscribes, nothing is put
-    send(range(100, 150))
-    wait_for(lambda: [m["t"] for _, m in get(client, "posedot/late/state")[0]] == [t[149]], what="frames up to 149 done")
+    wait_for(lambda: counts()[0] == 100, what="the first estimates")
+    # nobody subscribes: once the new publisher's grace is over, estimates are made and not put
+    sent = 100
+    while counts()[0] == counts()[1]:
+        assert sent < 150, "states were still put with nobody subscribed"
+        send([sent])
+        sent += 1
+        wait_for(lambda sent=sent: counts()[0] == sent, what=f"the estimate of frame {sent - 1}")
+    published = counts()[1]
+    send(range(sent, 150))
+    wait_for(lambda: counts()[0] == 150, what="frames up to 149 done")
+    assert counts() == (150, published)  # nothing of these was put either
+    assert [m["t"] for _, m in get(client, "posedot/late/state")[0]] == [t[149]]  # the history has it all the same
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.5)
+    publisher = service._tracks["late"].publisher  # zenoh's matching status, which the worker polls before a cycle's puts
+    wait_for(lambda: publisher.matching_status.matching and time.monotonic() >= service._next_match_poll, what="the subscriber matched")
     send(range(150, 300))
     wait_for(lambda: len(out.messages("late")) == 150, what="estimates after subscribing")
     assert [m["t"] for m in out.messages("late")] == t[150:].tolist()
@@ -481,7 +519,7 @@ def test_poses_and_frames_of_one_body_are_taken_in_arrival_order(lab):
     # both input keys feed one body; with the worker stalled, one take finds both channels full
     service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
-    time.sleep(0.3)
+    settle(client)
     t, p, q = _poses(n=40)
     with service._lock:
         for i in range(40):
@@ -491,8 +529,57 @@ def test_poses_and_frames_of_one_body_are_taken_in_arrival_order(lab):
             else:
                 client.put("mocap/mix/pose", msgpack.packb({"t": float(t[i]), **pose}), encoding=MP)
             time.sleep(0.002)  # distinct arrival stamps, in put order
-        time.sleep(0.5)
+        time.sleep(0.5)  # a stall of the worker, not a wait on a result: both channels fill meanwhile
     wait_for(lambda: len(out.messages("mix")) == 40, what="every estimate, none rejected as out of order")
     assert [m["t"] for m in out.messages("mix")] == t.tolist()
     (_, status), = get(client, "posedot/@status")[0]
     assert status["bodies"]["mix"]["rejected"] == {}
+
+
+# An epoch whose ns count a float64 cannot hold (53 bits): read through a float, it moves by up to 128 ns.
+BIG_NS = 1_700_000_000_123_456_789
+
+
+def test_ns_times_past_float_precision_are_kept_exactly(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    settle(client)
+    t, p, q = _poses(n=160)
+    t_ns = BIG_NS + np.round((t - t[0]) * 1e9).astype(np.int64) + np.arange(160) % 7  # odd ns: no float holds them
+    assert (t_ns.astype(np.float64).astype(np.int64) != t_ns).any()
+    for i in range(160):  # single-pose messages, msgpack and JSON
+        msg = {"t_ns": int(t_ns[i]), "p": p[i].tolist(), "q": q[i].tolist()}
+        if i % 2:
+            client.put("mocap/single/pose", msgpack.packb(msg), encoding=MP)
+        else:
+            client.put("mocap/single/pose", json.dumps(msg), encoding=JS)
+    for a in range(0, 160, 40):  # batch messages
+        client.put("mocap/batch/pose", msgpack.packb({"t_ns": t_ns[a : a + 40].tolist(), "p": p[a : a + 40].tolist(), "q": q[a : a + 40].tolist()}), encoding=MP)
+    for i in range(160):  # frames
+        client.put("mocap/frame", msgpack.packb({"t_ns": int(t_ns[i]), "bodies": {"framed": {"p": p[i].tolist(), "q": q[i].tolist()}}}), encoding=MP)
+    wait_for(lambda: all(len(out.messages(b)) == 160 for b in ("single", "batch", "framed")), what="estimates")
+    for body in ("single", "batch", "framed"):
+        _check_against_batch(out.messages(body), t_ns, p, q, 0.1, "causal")
+    ok, err = get(client, "posedot/single/state?_time=[..]")
+    assert not err and [m["t_ns"] for _, m in ok] == t_ns.tolist()
+    ok, err = get(client, "posedot/batch/pose")
+    assert not err and [m["t_ns"] for _, m in ok] == t_ns.tolist()
+
+
+def test_a_body_keeps_its_time_type_and_refuses_the_other(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    settle(client)
+    t, p, q = _poses(n=120)
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    for i in range(120):
+        client.put("mocap/mixed/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
+        if i % 10 == 9:  # the same pose a moment later in int ns: refused, whatever its value
+            client.put("mocap/mixed/pose", msgpack.packb({"t_ns": int(t_ns[i]) + 1000, "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
+        if i == 60:
+            client.put("mocap/mixed/pose", msgpack.packb({"t_ns": t_ns[i:i + 3].tolist(), "p": p[i:i + 3].tolist(), "q": q[i:i + 3].tolist()}), encoding=MP)
+    wait_for(lambda: len(out.messages("mixed")) == 120, what="estimates of the float poses")
+    wait_for(lambda: sum(service.status()["bodies"]["mixed"]["rejected"].values()) == 15, what="the ns poses counted")
+    _check_against_batch(out.messages("mixed"), t, p, q, 0.1, "causal")
+    assert service.status()["bodies"]["mixed"]["rejected"] == {"time_type": 15}
+    assert service.status()["bodies"]["mixed"]["received"] == 135

@@ -4,7 +4,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import msgpack
 import numpy as np
@@ -14,7 +13,8 @@ import zenoh
 from posedot_service import Service, load_settings
 from posedot_service.config import SettingsError
 from posedot_service.timerange import parse_range, parse_time
-from zenoh_helpers import Collector, config, endpoint, free_port, get, wait_for
+
+from zenoh_helpers import Collector, config, endpoint, free_port, get, settle, wait_for
 
 MP = zenoh.Encoding("application/msgpack")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -27,30 +27,36 @@ def _poses(n, t0=1_700_000_000.0):
     return t, p, q
 
 
-def test_serve_command_runs_and_stops_cleanly_on_sigterm(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_serve_command_drains_and_flushes_centred_estimates_on_a_signal(tmp_path, sig):
     port = free_port()
     cfg = tmp_path / "posedot.toml"
-    cfg.write_text('instance = "proc1"\n[estimator]\nmodes = ["causal"]\nwindow = 0.05\n')
+    cfg.write_text('instance = "proc1"\n[estimator]\nmodes = ["causal", "centered"]\nwindow = 0.05\n')
     proc = subprocess.Popen(
         [sys.executable, "-m", "posedot", "serve", "--config", str(cfg), "--listen", endpoint(port)],
         stderr=subprocess.PIPE,
         text=True,
     )
     client = zenoh.open(config(connect=endpoint(port)))
+    alive = lambda: [r for r in client.liveliness().get("posedot/@alive/proc1") if r.ok]  # noqa: E731
     try:
-        wait_for(lambda: [r for r in client.liveliness().get("posedot/@alive/proc1") if r.ok], timeout=30, what="the service's liveliness token")
+        wait_for(alive, timeout=30, what="the service's liveliness token")
         out = Collector(client, "posedot/*/state")
-        time.sleep(0.3)
+        settle(client)
         t, p, q = _poses(50)
         client.put("mocap/cli/pose", msgpack.packb({"t": t.tolist(), "p": p.tolist(), "q": q.tolist()}), encoding=MP)
-        wait_for(lambda: len(out.messages("cli")) == 50, what="estimates")
-        assert all(m["window"] == 0.05 and m["mode"] == "causal" for m in out.messages("cli"))
+        wait_for(lambda: len(out.messages("cli", "causal")) == 50, what="causal estimates")
+        assert all(m["window"] == 0.05 for m in out.messages("cli"))
         assert all(ts is not None for _, _, ts, _ in out.items)  # stamped by the session's zenoh
-        proc.send_signal(signal.SIGTERM)
+        pending = 50 - len(out.messages("cli", "centered"))
+        assert pending >= 2  # the last 25 ms of poses: their centred windows are still open
+        proc.send_signal(sig)
         assert proc.wait(timeout=30) == 0
         assert "stopped" in proc.stderr.read()
-        time.sleep(0.3)
-        assert not [r for r in client.liveliness().get("posedot/@alive/proc1") if r.ok]
+        # the pending centred estimates were flushed before the session closed
+        wait_for(lambda: len(out.messages("cli", "centered")) == 50, what="the flushed centred estimates")
+        assert [m["t"] for m in out.messages("cli", "centered")] == t.tolist()
+        wait_for(lambda: not alive(), what="the liveliness token withdrawn")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -95,9 +101,19 @@ def test_settings_file_and_environment(tmp_path):
     assert example == default
 
 
-def test_example_zenoh_configs_parse():
+def test_example_zenoh_configs_parse_into_what_their_comments_say():
+    import json
+
+    modes = {}
     for name in ("zenoh-peer.json5", "zenoh-client.json5", "zenoh-tls-auth.json5"):
-        zenoh.Config.from_file(os.path.join(ROOT, "config", name))
+        c = zenoh.Config.from_file(os.path.join(ROOT, "config", name))
+        modes[name] = json.loads(c.get_json("mode"))
+        assert json.loads(c.get_json("scouting/multicast/enabled")) is False, name
+        assert json.loads(c.get_json("timestamping/enabled")) is True, name  # posedot's latency measure needs it
+    assert modes == {"zenoh-peer.json5": "peer", "zenoh-client.json5": "client", "zenoh-tls-auth.json5": "client"}
+    tls = zenoh.Config.from_file(os.path.join(ROOT, "config", "zenoh-tls-auth.json5"))
+    assert json.loads(tls.get_json("connect/endpoints"))[0].startswith("tls/")
+    assert json.loads(tls.get_json("transport/auth/usrpwd/user")) == "posedot"
 
 
 def test_time_ranges():
@@ -132,7 +148,8 @@ def test_two_instances_behind_a_router_split_bodies_and_answer_one_wildcard_quer
         querier = zenoh.open(config(connect=endpoint(rport), mode="client"))
         sessions += [pub, querier]
         out = Collector(querier, "posedot/*/state")
-        time.sleep(0.5)
+        # both instances reachable through the router, and past the subscriber's declaration
+        wait_for(lambda: len(get(querier, "posedot/@status")[0]) == 2, what="both instances' @status")
         t, p, q = _poses(30)
         for body in ("a1", "a2", "b1"):
             pub.put(f"mocap/{body}/pose", msgpack.packb({"t": t.tolist(), "p": p.tolist(), "q": q.tolist()}), encoding=MP)

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 import posedot
-from helpers import FIELDS, noisy, rel_err, stream
 from posedot.synthetic import jittered_times, truth
+
+from helpers import FIELDS, noisy, rel_err, stream
 
 TOL = 1e-9  # of each quantity's scale, as for paper-exactness
 

@@ -69,3 +69,14 @@ def get(session: zenoh.Session, selector: str, timeout: float = 10.0):
         else:
             err.append(r.err.payload.to_string())
     return ok, err
+
+
+def settle(session: zenoh.Session, prefix: str = "posedot", timeout: float = 10.0) -> None:
+    """Returns once the service is reachable and has seen what this session declared before.
+
+    The service's liveliness token proves the link; a @status round trip then follows the
+    session's earlier declarations (subscribers) over that link, so the service knows them.
+    """
+    wait_for(lambda: any(r.ok is not None for r in session.liveliness().get(f"{prefix}/@alive/*", timeout=timeout)),
+             timeout=timeout, what="the service's liveliness token")
+    wait_for(lambda: get(session, f"{prefix}/@status", timeout=timeout)[0], timeout=timeout, what="a @status reply")

@@ -79,10 +79,10 @@ def bench_batch(repeat: int, quick: bool) -> dict:
     for window in (0.1, 0.02):
         length = int(round(window * rate)) | 1  # savgol: odd window of the same span
 
-        def ours():
+        def ours(window=window):
             estimate(t, p, q, window=window)
 
-        def ours_one_thread():
+        def ours_one_thread(window=window):
             threads = numba.get_num_threads()
             numba.set_num_threads(1)
             try:
@@ -90,7 +90,7 @@ def bench_batch(repeat: int, quick: bool) -> dict:
             finally:
                 numba.set_num_threads(threads)
 
-        def savgol():
+        def savgol(length=length):
             savgol_filter(x, length, 2, deriv=1, delta=1 / rate, axis=0)
             savgol_filter(x, length, 2, deriv=2, delta=1 / rate, axis=0)
 

@@ -12,7 +12,6 @@ edge as on it: the one rule of posedot.timebase, written out again here.
 from __future__ import annotations
 
 
-
 def within(t, lo, hi):
     """lo <= t <= hi in real numbers, given float stamps each rounded to half an ulp (2 eps |t| of slack)."""
     slack = 2 * 2.0**-52 * max(abs(t), abs(lo), abs(hi))
@@ -82,7 +81,7 @@ def motion_regression_6d(window, t, q_t):
 def pose_time_sequence_regression(T, dt):
     """Algorithm 3. T: list of (p, q, t). Returns a list of (v, omega, a, alpha)."""
     out = []
-    for p_i, q_i, t_i in T:
+    for _p_i, q_i, t_i in T:
         window = [(p, q, t) for p, q, t in T if within(t, t_i - dt / 2, t_i + dt / 2)]
         out.append(motion_regression_6d(window, t_i, q_i))
     return out
@@ -91,7 +90,7 @@ def pose_time_sequence_regression(T, dt):
 def causal_regression(T, dt):
     """Algorithm 3 with the causal window [t_i - dt, t_i] (posedot's mode="causal")."""
     out = []
-    for p_i, q_i, t_i in T:
+    for _p_i, q_i, t_i in T:
         window = [(p, q, t) for p, q, t in T if within(t, t_i - dt, t_i)]
         out.append(motion_regression_6d(window, t_i, q_i))
     return out

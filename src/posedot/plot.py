@@ -60,7 +60,17 @@ def rms_against(result: dict, reference: dict, ours: str, theirs: str):
 
 
 def plot(result_path, output_path, reference_path=None) -> dict:
-    """Draw the figure; return the RMS figures printed with a reference (empty without)."""
+    """Draw the figure into output_path; return the RMS figures printed with a reference (empty without)."""
+    import matplotlib.pyplot as plt
+
+    fig, figures = draw(result_path, reference_path)
+    fig.savefig(output_path, dpi=110)
+    plt.close(fig)
+    return figures
+
+
+def draw(result_path, reference_path=None):
+    """(the matplotlib figure, the RMS figures against the reference): one panel per quantity, then one per IMU sensor."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -112,6 +122,4 @@ def plot(result_path, output_path, reference_path=None) -> dict:
     axes[-1].set_xlabel(f"time since the first pose (s); t0 = {t0:.6g} s")
     fig.suptitle(Path(result_path).name)
     fig.tight_layout()
-    fig.savefig(output_path, dpi=110)
-    plt.close(fig)
-    return figures
+    return fig, figures
