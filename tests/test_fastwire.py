@@ -1,4 +1,4 @@
-"""The compiled frame reader and state packer against the generic codecs in posedot.wire."""
+"""The compiled frame reader and state packer against the generic codecs in posedot_service.wire."""
 
 import math
 
@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import posedot
-from posedot import fastwire, wire
 from posedot.errors import InvalidPose
 from posedot.synthetic import truth
+from posedot_service import fastwire, wire
 
 number = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=32),  # exact in float32 too: packed either way

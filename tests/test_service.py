@@ -11,7 +11,7 @@ import zenoh
 
 import posedot
 from posedot.synthetic import jittered_times, truth
-from posedot_service import Service, load_settings
+from posedot_service import Service, load_settings, wire
 
 from helpers import noisy
 from zenoh_helpers import Collector, config, endpoint, free_port, get, settle, wait_for
@@ -93,7 +93,7 @@ def test_estimates_over_zenoh_equal_core_batch(lab):
             _check_against_batch(out.messages(body, mode), tt, pp, qq, 0.05, mode)
     key, msg, ts, enc = out.items[0]
     assert key.startswith("posedot/drone") and key.endswith("/state") and enc == "application/msgpack" and ts is not None
-    assert posedot.wire.StateMessage.model_validate(msg).window == 0.05
+    assert wire.StateMessage.model_validate(msg).window == 0.05
 
 
 def test_batches_frames_ns_and_xyzw(lab):
@@ -305,7 +305,7 @@ def test_status_latency_since_counts_only_later_arrivals(lab):
 
 
 def test_ros2_pose_stamped_over_rmw_zenoh_keys(lab):
-    from posedot import ros2
+    from posedot_service import ros2
 
     service, client = lab({"ROS2__ENABLED": "true", "ROS2__DOMAIN": "3", "ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")
@@ -326,7 +326,7 @@ def test_ros2_pose_stamped_over_rmw_zenoh_keys(lab):
 def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
     from rosbags.typesys import Stores, get_typestore
 
-    from posedot import ros2
+    from posedot_service import ros2
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     service, client = lab({"ROS2__PUBLISH": "true", "ESTIMATOR__MODES": '["causal"]', "IMU__R1__LEVER_ARM": "[0.1, 0, 0]"})

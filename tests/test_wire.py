@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import posedot
-from posedot import wire
 from posedot.errors import InvalidPose
 from posedot.synthetic import jittered_times, truth
+from posedot_service import wire
 
 
 def _same(a, b):

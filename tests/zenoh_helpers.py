@@ -9,7 +9,7 @@ import time
 
 import zenoh
 
-from posedot import wire
+from posedot_service import wire
 
 
 def free_port() -> int:

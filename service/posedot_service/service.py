@@ -21,11 +21,11 @@ import zenoh
 
 import posedot
 import posedot.quaternion
-from posedot import fastwire, ros2, wire
 from posedot.errors import InvalidPose
 from posedot.multistream import PARALLEL_ROWS, MultiStreamingEstimator, rejection
 from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
 
+from . import fastwire, ros2, wire
 from .config import Settings
 from .history import Histories
 from .timerange import TimeRange, parse_range, parse_time

@@ -13,8 +13,9 @@ import numpy as np
 import zenoh
 
 from posedot import quaternion as quat
-from posedot import wire
 from posedot.synthetic import truth
+
+from . import wire
 
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 

@@ -11,8 +11,9 @@ import time
 import numpy as np
 import zenoh
 
-from posedot import wire
 from posedot.csvio import output_columns, read_poses
+
+from . import wire
 
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 

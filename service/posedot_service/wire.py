@@ -16,8 +16,9 @@ import msgpack
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
+from posedot.errors import InvalidPose
+
 from . import fastwire
-from .errors import InvalidPose
 
 MSGPACK = "application/msgpack"
 JSON = "application/json"

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import struct
 
-from .errors import InvalidPose
+from posedot.errors import InvalidPose
 
 CDR_LE = b"\x00\x01\x00\x00"
 CDR_BE = b"\x00\x00\x00\x00"
