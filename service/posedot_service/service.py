@@ -14,7 +14,6 @@ import queue
 import threading
 import time
 from collections import defaultdict, deque
-from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
@@ -22,13 +21,19 @@ import zenoh
 import posedot
 import posedot.quaternion
 from posedot.errors import InvalidPose
-from posedot.multistream import PARALLEL_ROWS, MultiStreamingEstimator, rejection
+from posedot.multistream import MultiStreamingEstimator, rejection
 from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
 
 from . import fastwire, ros2, wire
+from .bodies import FrameLayout, SlotBytes, Track
 from .config import Settings
 from .history import Histories
-from .timerange import TimeRange, parse_range, parse_time
+from .ingest import Columns, InputQueue
+from .logs import RateLimitedLog
+from .queries import QueryOptions, key_to_s, rows_to_estimates, sample_margin
+from .status import percentiles
+from .timerange import TimeRange, parse_time
+from .warmup import warm_up
 
 log = logging.getLogger("posedot.service")
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
@@ -48,181 +53,6 @@ _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
 
 
-class _RateLimitedLog:
-    """At most one line per (key, reason) per interval; counts what it held back."""
-
-    def __init__(self, interval: float = 5.0):
-        self.interval = interval
-        self._last: dict = {}
-        self._held: dict = defaultdict(int)
-
-    def warning(self, key: str, reason: str, message: str) -> None:
-        now = time.monotonic()
-        if len(self._last) > 4096:  # many distinct keys (a sprayer): forget, rather than grow
-            self._last.clear()
-            self._held.clear()
-        k = (key, reason)
-        if now - self._last.get(k, -math.inf) >= self.interval:
-            held = self._held.pop(k, 0)
-            more = f" ({held} more like it held back)" if held else ""
-            log.warning("%s: %s%s", key, message, more)
-            self._last[k] = now
-        else:
-            self._held[k] += 1
-
-
-@dataclass(frozen=True)
-class _Malformed:
-    reason: str
-
-
-@dataclass
-class _Track:
-    """Everything the service holds for one body."""
-
-    name: str
-    slot: int  # its row in the engines' state
-    imu: posedot.VirtualImu | None
-    publisher: object
-    tail: bytes  # the msgpack "body" entry that ends each of its state messages
-    ns: bool | None = None  # time type, fixed by its first pose
-    rejected: dict = field(default_factory=lambda: defaultdict(int))
-    ros: dict = field(default_factory=dict)  # ROS 2 message type -> [publisher, token, gid, sequence]
-
-
-@dataclass
-class _FrameLayout:
-    """What the body list of a frame maps to. Frames repeat their bodies, so this is cached."""
-
-    slots: np.ndarray  # slots of the bodies estimated here, in frame order
-    keep: np.ndarray | None  # their indices in the frame (None: all of them)
-    counted: np.ndarray  # slots of every tracked body in the frame (received)
-    ignored: int  # bodies outside the allow-list
-    refused: int  # new bodies past max_bodies
-    mismatched: list  # tracks whose time type is not the frame's
-
-
-class _InputQueue:
-    """The bounded FIFO of input samples in front of the worker, fed from zenoh's channels.
-
-    Subscribers receive into zenoh FIFO channels, so no Python runs on zenoh's
-    threads: a callback thread would take the GIL for every sample, and the busy
-    worker and it would hand it back and forth (up to the switch interval each
-    time). The worker moves what the channels hold into this queue before each
-    cycle: past `size` waiting, "drop" drops the newest (counted) and "block"
-    leaves them in zenoh's channel. A channel holds max(size, 4096) samples, so
-    that a short stall of the worker does not push back with a small queue; when
-    it is full, zenoh stops reading from the transport, whatever the policy.
-    """
-
-    def __init__(self, size: int, block: bool):
-        self._items: deque = deque()
-        self.size, self._block = size, block
-        self.channel_size = max(size, 4096)
-        self._inputs: list = []  # (kind, zenoh handler, encoding or None: the sample's own)
-        self._first = 0  # the channel to take from first, rotating
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    def add_input(self, kind: int, handler, encoding: str | None = None) -> None:
-        self._inputs.append((kind, handler, encoding))
-
-    def take(self, stamp_id) -> tuple[int, int]:
-        """Moves what zenoh's channels hold into the queue: (samples taken, dropped).
-
-        Each item is (kind, key, payload, encoding, arrival): arrival is the wall
-        time this session stamped the sample with on receipt (timestamping on), else
-        now. Samples of several channels are merged in arrival order, and the channel
-        taken from first rotates, so that none starves the others. At most
-        channel_size samples a call. A closed channel (its subscriber undeclared) is
-        removed once empty.
-        """
-        items, taken, dropped, new = self._items, 0, 0, []
-        inputs = self._inputs
-        self._first = (self._first + 1) % max(1, len(inputs))
-        sources = 0
-        wall = time.time
-        for entry in inputs[self._first :] + inputs[: self._first]:
-            kind, handler, encoding = entry
-            before = len(new)
-            recv, add = handler.try_recv, new.append
-            while taken < self.channel_size:
-                room = self.size - len(items) - len(new)
-                if room <= 0 and self._block:
-                    break
-                try:
-                    sample = recv()
-                except zenoh.ZError:  # undeclared, and empty
-                    inputs.remove(entry)
-                    break
-                if sample is None:
-                    break
-                taken += 1
-                if room <= 0:
-                    dropped += 1
-                    continue
-                ts = sample.timestamp
-                arrival = ts.get_time_as_ntp64().as_secs_f64() if ts is not None and ts.get_id() == stamp_id else wall()
-                add((kind, str(sample.key_expr), sample.payload.to_bytes(), encoding or str(sample.encoding), arrival))
-            sources += len(new) > before
-        if sources > 1:
-            new.sort(key=lambda item: item[4])  # stable: a channel's own order is kept
-        items.extend(new)
-        return taken, dropped
-
-    def get_batch(self, max_bytes: int) -> list:
-        """Items in arrival order, payloads up to about max_bytes."""
-        items = self._items
-        out, size = [], 0
-        while items and size < max_bytes:
-            item = items.popleft()
-            out.append(item)
-            size += len(item[2])
-        return out
-
-
-class _SlotBytes:
-    """Each body slot's name (msgpack str) and state tail ("body": name), in one array for fastwire."""
-
-    def __init__(self, slots: int):
-        self.table = np.empty(0, np.uint8)
-        self.name_at = np.zeros((slots, 2), np.int64)  # (start, length) in table
-        self.tail_at = np.zeros((slots, 2), np.int64)
-
-    def add(self, slot: int, name: bytes, tail: bytes) -> None:
-        start = len(self.table)
-        self.table = np.concatenate([self.table, np.frombuffer(name + tail, np.uint8)])
-        self.name_at[slot] = (start, len(name))
-        self.tail_at[slot] = (start + len(name), len(tail))
-
-
-class _Columns:
-    """Decoded rows of one time type, gathered as lists, moved into a chunk of arrays in order."""
-
-    def __init__(self):
-        self.slots, self.t, self.p, self.q, self.valid = [], [], [], [], []
-
-    def add(self, slot, t, p, q, valid) -> None:
-        self.slots.append(slot)
-        self.t.append(t)
-        self.p.append(p)
-        self.q.append(q)
-        self.valid.append(valid)
-
-    def move_to(self, chunks: list, ns: bool) -> None:
-        if not self.slots:
-            return
-        chunks.append((
-            np.array(self.slots, dtype=np.int64),
-            np.array(self.t, dtype=np.int64 if ns else np.float64),
-            np.array(self.p, dtype=np.float64).reshape(-1, 3),
-            np.array(self.q, dtype=np.float64).reshape(-1, 4),
-            np.array(self.valid, dtype=bool),
-        ))
-        self.__init__()
-
-
 class Service:
     """posedot on a zenoh session. start() declares everything; stop() drains and undeclares."""
 
@@ -232,19 +62,19 @@ class Service:
         self._stamp = not stamped_by_zenoh  # otherwise each put gets a timestamp here
         s = settings
         self.prefix = s.output.prefix
-        self._queue = _InputQueue(s.queue.size, s.queue.policy == "block")
+        self._queue = InputQueue(s.queue.size, s.queue.policy == "block")
         self._queries: queue.Queue = queue.Queue(maxsize=1024)
         self._lock = threading.Lock()  # body state and engines (the worker)
         self._hist_lock = threading.Lock()  # the bodies' histories (the folder, queries); taken after _lock
-        self._tracks: dict[str, _Track] = {}
-        self._by_slot: list[_Track] = []
+        self._tracks: dict[str, Track] = {}
+        self._by_slot: list[Track] = []
         self._puts: list = []  # each slot's publisher.put, bound once: called per estimate
         self._engines: dict = {}  # (mode, ns) -> MultiStreamingEstimator over every body's slot
         self._pose_chunks: list = []  # accepted poses not yet folded into the bodies' histories
         self._est_chunks: dict = {}  # mode -> estimates not yet folded
         self._pose_history: dict = {}  # ns -> Histories of every body's raw poses (and dropouts)
         self._est_history: dict = {}  # (mode, ns) -> Histories of every body's estimates
-        self._log = _RateLimitedLog()
+        self._log = RateLimitedLog()
         self._subscribers: list = []
         self._declared: list = []
         self._threads: list[threading.Thread] = []
@@ -274,7 +104,7 @@ class Service:
         self._frame_layouts: dict = {}
         self._has_imu = np.zeros(cap, bool)
         self._any_imu = False
-        self._bytes = _SlotBytes(cap)
+        self._bytes = SlotBytes(cap)
         self._frame_pub = None
         self._frame_matched = False
         template = s.input.key
@@ -289,7 +119,7 @@ class Service:
     # -- lifecycle ------------------------------------------------------------
     def start(self) -> None:
         s, z = self.settings, self.session
-        _warm_up()
+        warm_up()
         self._running.set()
         self._threads = [
             threading.Thread(target=self._work, name="posedot-estimate", daemon=True),
@@ -425,7 +255,7 @@ class Service:
     def _congestion(self):
         return zenoh.CongestionControl.BLOCK if self.settings.output.congestion_control == "block" else zenoh.CongestionControl.DROP
 
-    def _track(self, body: str, count: bool = True) -> _Track | None:
+    def _track(self, body: str, count: bool = True) -> Track | None:
         """The body's track, made on its first sample; None (counted, unless not count) if it is refused."""
         track = self._tracks.get(body)
         if track is not None:
@@ -443,7 +273,7 @@ class Service:
         imu = posedot.VirtualImu(imu_cfg.lever_arm, imu_cfg.orientation, imu_cfg.gravity) if imu_cfg else None
         pub = self.session.declare_publisher(f"{self.prefix}/{body}/state", encoding=_MSGPACK, congestion_control=self._congestion())
         slot = len(self._tracks)
-        track = _Track(body, slot, imu, pub, wire.body_entry(body))
+        track = Track(body, slot, imu, pub, wire.body_entry(body))
         # no subscriber, no put: estimates of frames then cost only the frame message
         self._matched[slot] = True
         self._grace[slot] = time.monotonic() + _MATCH_GRACE
@@ -488,7 +318,7 @@ class Service:
 
     def _decode_each(self, items: list, plain: list, parsed, chunks: dict, xyzw: bool) -> None:
         """The cycle's samples into chunks one by one (plain[k]: the k-th parsed row's item), in arrival order."""
-        cols = {False: _Columns(), True: _Columns()}  # rows decoded one by one, not yet in chunks
+        cols = {False: Columns(), True: Columns()}  # rows decoded one by one, not yet in chunks
         row_of = dict(zip(plain, range(len(plain))))
         ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed if parsed is not None else (None,) * 7
         for k, (kind, key, payload, encoding, queued_at) in enumerate(items):
@@ -583,12 +413,12 @@ class Service:
                 chunks[ns].append((slots[rows], (p_ti if ns else p_tf)[rows], p_P[rows], p_Q[rows], p_valid[rows]))
         return True
 
-    def _set_time_type(self, track: _Track, ns: bool) -> None:
+    def _set_time_type(self, track: Track, ns: bool) -> None:
         """Fixes the body's time type, by its first pose (the slot array lets a cycle check all bodies at once)."""
         track.ns = ns
         self._slot_ns[track.slot] = ns
 
-    def _same_time_type(self, track: _Track, ns: bool, t) -> bool:
+    def _same_time_type(self, track: Track, ns: bool, t) -> bool:
         if track.ns is None:
             self._set_time_type(track, ns)
         elif track.ns != ns:
@@ -628,7 +458,7 @@ class Service:
             chunks[ns].append((layout.slots, np.full(len(layout.slots), t, dtype=np.int64 if ns else np.float64), P, Q, valid))
         return True
 
-    def _frame_layout(self, names_key: bytes, ns: bool, t) -> _FrameLayout | None:
+    def _frame_layout(self, names_key: bytes, ns: bool, t) -> FrameLayout | None:
         names = fastwire.split_names(names_key)
         if names is None or len(set(names)) != len(names):
             return None  # the generic decoder reports it, or resolves duplicates as msgpack does
@@ -653,7 +483,7 @@ class Service:
             else:
                 slots.append(track.slot)
                 keep.append(i)
-        layout = _FrameLayout(
+        layout = FrameLayout(
             np.array(slots, np.int64), None if len(keep) == len(names) else np.array(keep, np.int64),
             np.array(counted, np.int64), ignored, refused, mismatched,
         )
@@ -819,7 +649,7 @@ class Service:
             else:
                 self._frame_pub.put(msg, timestamp=stamp())
 
-    def _declare_ros(self, track: _Track) -> None:
+    def _declare_ros(self, track: Track) -> None:
         """rmw_zenoh publishers (data key and graph token) for the body's ROS 2 topics."""
         r = self.settings.ros2
         z = self.session
@@ -940,7 +770,7 @@ class Service:
         what = key.rsplit("/", 1)[-1]
         params = query.parameters
         try:
-            opts = _QueryOptions.parse(params, self.settings)
+            opts = QueryOptions.parse(params, self.settings)
         except ValueError as exc:
             query.reply_err(f"posedot: {query.selector}: {exc}")
             return
@@ -969,7 +799,7 @@ class Service:
         for k, payload in replies[: opts.limit]:
             query.reply(k, payload, encoding=_MSGPACK)
 
-    def _snapshot(self, track: _Track, what: str, opts: "_QueryOptions"):
+    def _snapshot(self, track: Track, what: str, opts: "QueryOptions"):
         """Copy what a query needs out of the histories (under _hist_lock)."""
         slot = track.slot
         if what == "state":
@@ -987,7 +817,7 @@ class Service:
             sl = slice(None) if opts.time is None else poses.select(slot, opts.time)
             return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
         # estimate: raw poses around the range, re-estimated outside the lock
-        margin = opts.window if opts.window_samples is None else _sample_margin(poses.keys(slot), opts.window_samples)
+        margin = opts.window if opts.window_samples is None else sample_margin(poses.keys(slot), opts.window_samples)
         if opts.instant is not None:
             rng = TimeRange(opts.instant - margin, opts.instant + margin)
         elif opts.time is not None:
@@ -997,7 +827,7 @@ class Service:
         sl = poses.select(slot, rng)
         return ("estimate", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), track.imu)
 
-    def _render(self, body: str, what: str, data, opts: "_QueryOptions") -> list:
+    def _render(self, body: str, what: str, data, opts: "QueryOptions") -> list:
         kind, keys, rows, extra = data
         out_key = f"{self.prefix}/{body}/{what}"
         if kind == "pose":
@@ -1010,7 +840,7 @@ class Service:
                 res.append((out_key, wire.dumps(msg)))
             return res
         if kind == "state":
-            est = _rows_to_estimates(keys, rows, self.settings.estimator, extra)
+            est = rows_to_estimates(keys, rows, self.settings.estimator, extra)
             track = self._tracks[body]
             reading = track.imu.measure(est) if track.imu is not None else None
             return [(f"{self.prefix}/{body}/state", payload) for payload in wire.pack_states_many(est, [track.tail] * len(est), reading)]
@@ -1021,7 +851,7 @@ class Service:
         q = np.where(present[:, None], rows[:, 3:7], [1.0, 0, 0, 0])
         est = posedot.estimate(keys, np.nan_to_num(rows[:, :3]), q, window=opts.window, window_samples=opts.window_samples,
                                mode=opts.est_mode, valid=present, max_gap=self.settings.estimator.max_gap)
-        secs = _key_to_s(keys)
+        secs = key_to_s(keys)
         if opts.instant is not None:
             cand = np.flatnonzero(present)
             pick = cand[np.argmin(np.abs(secs[cand] - opts.instant))] if len(cand) else None
@@ -1076,99 +906,7 @@ class Service:
                 "queue": {"size": s.queue.size, "policy": s.queue.policy},
             },
             "queue": {"depth": len(self._queue), "dropped": self.counters["dropped_queue"]},
-            "processing_latency_ms": {**_percentiles(lat), "first_arrival_s": float(arrival.min()) if len(arrival) else None},
+            "processing_latency_ms": {**percentiles(lat), "first_arrival_s": float(arrival.min()) if len(arrival) else None},
             "counters": dict(self.counters),
             "bodies": bodies,
         }
-
-
-def _percentiles(seconds: np.ndarray) -> dict:
-    """p50/p99/max in ms of the last samples' processing latency (arrival to put)."""
-    if len(seconds) == 0:
-        return {"samples": 0}
-    p50, p99 = np.percentile(seconds, [50, 99]) * 1e3
-    return {"samples": int(len(seconds)), "p50": round(float(p50), 3), "p99": round(float(p99), 3), "max": round(float(seconds.max() * 1e3), 3)}
-
-
-def _warm_up() -> None:
-    """Load the compiled kernels now, so that the first poses do not wait for them."""
-    t = np.arange(40) / 100.0
-    p, q = np.zeros((40, 3)), np.tile([1.0, 0, 0, 0], (40, 1))
-    for mode in ("centered", "causal"):
-        for keys in (t, (t * 1e9).astype(np.int64)):
-            engine = MultiStreamingEstimator(2, window=0.1, mode=mode, ns=keys.dtype.kind == "i", capacity=8)
-            _, est, _ = engine.push(np.zeros(40, np.int64), keys, p, q)
-            engine.flush()
-            wire.pack_states_many(est, [wire.body_entry("warm-up")] * len(est))
-            # the argument types of the service's own calls (a writable table), or numba loads another signature later
-            names = _SlotBytes(1)
-            names.add(0, wire.name_bytes("w"), wire.body_entry("w"))
-            wire.pack_state_messages(est, np.arange(len(est)), np.zeros(len(est), np.int64), names.table, names.name_at, names.tail_at)
-            posedot.estimate(keys, p, q, mode=mode)
-    n = PARALLEL_ROWS + 8  # a big cycle's parallel window solves (one signature for both time types), numba's threads
-    MultiStreamingEstimator(1, window=0.1, mode="causal", capacity=256).push(np.zeros(n, np.int64), np.arange(n) / 1000.0, np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)))
-    fastwire.parse_frame(wire.dumps({"t": 0.0, "bodies": {"w": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}}}))
-    fastwire.parse_poses([wire.dumps({"t": 0.0, "p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]})])
-
-
-def _key_to_s(keys):
-    a = np.asarray(keys)
-    return a.astype(np.float64) * 1e-9 if np.issubdtype(a.dtype, np.integer) else a.astype(np.float64)
-
-
-def _rows_to_estimates(keys, rows, estimator, mode) -> posedot.Estimates:
-    window = math.nan if estimator.window is None else estimator.window
-    return posedot.Estimates.from_rows(
-        keys, rows[:, N_OUT + 1 : N_OUT + 4], rows[:, N_OUT + 4 :], rows[:, :N_OUT], rows[:, N_OUT].astype(np.int64),
-        window, mode, estimator.window_samples or 0,
-    )
-
-
-def _sample_margin(keys, samples: int) -> float:
-    """Seconds that a window of this many samples spans, from the body's median step."""
-    step = np.median(np.diff(_key_to_s(keys[-1000:]))) if len(keys) > 1 else 0.0
-    return float(samples * step) if np.isfinite(step) and step > 0 else 0.0
-
-
-@dataclass
-class _QueryOptions:
-    time: TimeRange | None
-    limit: int
-    cap: int
-    mode: str | None  # state: which estimator's history
-    window: float | None  # estimate: window to re-estimate with (seconds) ...
-    window_samples: int | None  # ... or samples
-    est_mode: str
-    instant: float | None
-
-    @classmethod
-    def parse(cls, params, settings: Settings) -> "_QueryOptions":
-        cap = settings.history.query_cap
-        get = params.get
-        time_range = parse_range(get("_time")) if get("_time") else None
-        limit = cap
-        if get("limit"):
-            try:
-                limit = int(get("limit"))
-            except ValueError:
-                raise ValueError(f"limit={get('limit')!r} is not a whole number") from None
-            if limit < 1:
-                raise ValueError("limit must be at least 1")
-            if limit > cap:
-                raise ValueError(f"limit={limit} is over the server's cap of {cap}")
-        mode = get("mode")
-        if mode is not None and mode not in ("centered", "causal"):
-            raise ValueError(f"mode={mode!r}: expected centered or causal")
-        window, window_samples = settings.estimator.window, settings.estimator.window_samples
-        if get("window"):
-            window_samples = None
-            try:
-                window = float(get("window"))
-            except ValueError:
-                window = -1.0
-            if not (window > 0 and math.isfinite(window)):
-                raise ValueError(f"window={get('window')!r} is not a positive number of seconds")
-        instant = parse_time(get("t")) if get("t") else None
-        # with limit, the first N in time order are returned, so the cap cannot be exceeded
-        return cls(time_range, limit, cap if not get("limit") else math.inf, mode, window, window_samples,
-                   mode or settings.estimator.modes[0], instant)
