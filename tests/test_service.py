@@ -248,7 +248,7 @@ def test_full_queue_drops_and_counts_then_recovers(lab):
     out = Collector(client, "posedot/*/state")
     settle(client)
     t, p, q = _poses(n=60)
-    with service._lock:  # the worker blocks on the lock as soon as it has a batch
+    with service.lock:  # the worker blocks on the lock as soon as it has a batch
         for i in range(50):
             client.put("mocap/burst/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
         time.sleep(1.0)  # a stall of the worker, not a wait on a result: the rest lands in zenoh's channel meanwhile
@@ -425,9 +425,9 @@ def test_frames_in_frame_states_out_equal_per_body_states_and_core_batch(lab):
 
 
 def test_a_late_subscriber_to_a_body_gets_its_states(lab, monkeypatch):
-    import posedot_service.service as service_module
+    import posedot_service.outputs as outputs_module
 
-    monkeypatch.setattr(service_module, "_MATCH_GRACE", 0.2)
+    monkeypatch.setattr(outputs_module, "MATCH_GRACE", 0.2)
     service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
     t, p, q = _poses(n=300)
 
@@ -454,8 +454,8 @@ def test_a_late_subscriber_to_a_body_gets_its_states(lab, monkeypatch):
     assert counts() == (150, published)  # nothing of these was put either
     assert [m["t"] for _, m in get(client, "posedot/late/state")[0]] == [t[149]]  # the history has it all the same
     out = Collector(client, "posedot/*/state")
-    publisher = service._tracks["late"].publisher  # zenoh's matching status, which the worker polls before a cycle's puts
-    wait_for(lambda: publisher.matching_status.matching and time.monotonic() >= service._next_match_poll, what="the subscriber matched")
+    publisher = service.bodies.tracks["late"].publisher  # zenoh's matching status, which the worker polls before a cycle's puts
+    wait_for(lambda: publisher.matching_status.matching and time.monotonic() >= service.outputs.next_match_poll, what="the subscriber matched")
     send(range(150, 300))
     wait_for(lambda: len(out.messages("late")) == 150, what="estimates after subscribing")
     assert [m["t"] for m in out.messages("late")] == t[150:].tolist()
@@ -521,7 +521,7 @@ def test_poses_and_frames_of_one_body_are_taken_in_arrival_order(lab):
     out = Collector(client, "posedot/*/state")
     settle(client)
     t, p, q = _poses(n=40)
-    with service._lock:
+    with service.lock:
         for i in range(40):
             pose = {"p": p[i].tolist(), "q": q[i].tolist()}
             if i % 2:

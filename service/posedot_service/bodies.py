@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
 
 import posedot
+
+from .fastwire import split_names
+from .wire import body_entry, name_bytes
 
 
 @dataclass
@@ -49,3 +53,131 @@ class SlotBytes:
         self.table = np.concatenate([self.table, np.frombuffer(name + tail, np.uint8)])
         self.name_at[slot] = (start, len(name))
         self.tail_at[slot] = (start + len(name), len(tail))
+
+
+class Bodies:
+    """Every body's track and per-slot statistics, in arrays: a frame updates all its bodies at once.
+
+    A body gets a slot on its first sample, unless refused (outside the allow-list, or past
+    max_bodies: counted per sample, logged per reason only, so random keys grow no state).
+    `on_new(track)` declares what the body's outputs need.
+    """
+
+    def __init__(self, settings, counters, log, on_new):
+        self.settings = settings
+        self.counters = counters
+        self._log = log
+        self._on_new = on_new
+        cap = settings.history.max_bodies
+        self.tracks: dict[str, Track] = {}
+        self.by_slot: list[Track] = []
+        self.key_slot: dict = {}  # input key -> slot, for bodies tracked (refused keys are not kept)
+        self.received = np.zeros(cap, np.int64)
+        self.estimated = np.zeros(cap, np.int64)
+        self.published = np.zeros(cap, np.int64)  # estimates put, on the body's key or in a frame message
+        self.queued_at = np.zeros(cap)  # arrival (wall time) of the body's last sample in this cycle
+        self.latency_ms = np.full(cap, np.nan)  # of that sample, arrival to put
+        self._rate_t0 = np.zeros(cap)
+        self._rate_count = np.zeros(cap, np.int64)
+        self.rate_hz = np.zeros(cap)
+        self.slot_ns = np.full(cap, -1, np.int8)  # the body's time type: 1 int ns, 0 float s, -1 not yet known
+        self.framed = np.zeros(cap, bool)  # it came in frames: its estimates go out in frame messages too
+        self.has_imu = np.zeros(cap, bool)
+        self.any_imu = False
+        self.bytes = SlotBytes(cap)
+        self.allow = set(settings.input.bodies)
+        self._frame_layouts: dict = {}
+
+    def __len__(self) -> int:
+        return len(self.by_slot)
+
+    def track(self, body: str, count: bool = True) -> Track | None:
+        """The body's track, made on its first sample; None (counted, unless not count) if it is refused."""
+        track = self.tracks.get(body)
+        if track is not None:
+            return track
+        if self.allow and body not in self.allow:
+            self.counters["ignored_body_samples"] += count
+            return None
+        s = self.settings
+        if len(self.tracks) >= s.history.max_bodies:
+            self.counters["rejected_body_samples"] += count
+            self._log.warning("bodies", "max_bodies", f"new body {body!r} rejected: max_bodies={s.history.max_bodies} reached")
+            return None
+        imu_cfg = s.imu.get(body, s.imu.get("*"))
+        imu = posedot.VirtualImu(imu_cfg.lever_arm, imu_cfg.orientation, imu_cfg.gravity) if imu_cfg else None
+        slot = len(self.tracks)
+        track = Track(body, slot, imu, None, body_entry(body))
+        self._rate_t0[slot] = time.monotonic()
+        self.has_imu[slot] = imu is not None
+        self.any_imu |= imu is not None
+        self.bytes.add(slot, name_bytes(body), track.tail)
+        self._on_new(track)
+        self.tracks[body] = track
+        self.by_slot.append(track)
+        return track
+
+    def set_time_type(self, track: Track, ns: bool) -> None:
+        """Fixes the body's time type, by its first pose (the slot array lets a cycle check all bodies at once)."""
+        track.ns = ns
+        self.slot_ns[track.slot] = ns
+
+    def same_time_type(self, track: Track, ns: bool, t) -> bool:
+        if track.ns is None:
+            self.set_time_type(track, ns)
+        elif track.ns != ns:
+            track.rejected["time_type"] += 1
+            unit = "integer nanoseconds (t_ns)" if track.ns else "float seconds (t)"
+            self._log.warning(track.name, "time_type", f"timestamp {t!r} is not in {unit}, like the body's first pose")
+            return False
+        return True
+
+    def frame_layout(self, names_key: bytes, ns: bool) -> FrameLayout | None:
+        """What a frame's body list maps to (cached per list and time type); None: for the generic decoder."""
+        layout = self._frame_layouts.get((names_key, ns))
+        if layout is not None:
+            return layout
+        names = split_names(names_key)
+        if names is None or len(set(names)) != len(names):
+            return None  # the generic decoder reports it, or resolves duplicates as msgpack does
+        if len(self._frame_layouts) >= 256:  # varying body lists: do not grow
+            self._frame_layouts.clear()
+        slots, keep, counted, mismatched = [], [], [], []
+        ignored = refused = 0
+        for i, name in enumerate(names):
+            track = self.track(name, count=False)  # the caller counts every frame's, this one's too
+            if track is None:
+                if self.allow and name not in self.allow:
+                    ignored += 1
+                else:
+                    refused += 1
+                continue
+            self.framed[track.slot] = True
+            counted.append(track.slot)
+            if track.ns is None:
+                self.set_time_type(track, ns)
+            if track.ns != ns:
+                mismatched.append(track)
+            else:
+                slots.append(track.slot)
+                keep.append(i)
+        layout = FrameLayout(
+            np.array(slots, np.int64), None if len(keep) == len(names) else np.array(keep, np.int64),
+            np.array(counted, np.int64), ignored, refused, mismatched,
+        )
+        self._frame_layouts[(names_key, ns)] = layout
+        return layout
+
+    def after_cycle(self, now: float, wall: float) -> None:
+        """Each body's latency (its last sample of the cycle, to the cycle's last put) and rate (every second)."""
+        n = len(self.tracks)
+        queued = self.queued_at[:n]
+        done = queued > 0
+        self.latency_ms[:n][done] = (wall - queued[done]) * 1e3
+        queued[:] = 0.0
+        due = now - self._rate_t0[:n] >= 1.0
+        if due.any():
+            idx = np.flatnonzero(due)
+            self.rate_hz[idx] = (self.received[idx] - self._rate_count[idx]) / (now - self._rate_t0[idx])
+            self._rate_t0[idx] = now
+            self._rate_count[idx] = self.received[idx]

@@ -1,17 +1,26 @@
-"""Query parameters, and the conversions between history rows and estimates."""
+"""Queries: their parameters, the conversions between history rows and estimates, and the answers."""
 
 from __future__ import annotations
 
+import json
+import logging
 import math
+import queue
 from dataclasses import dataclass
 
 import numpy as np
+import zenoh
 
 import posedot
 from posedot.regression import N_OUT
 
+from . import wire
 from .config import Settings
 from .timerange import TimeRange, parse_range, parse_time
+
+log = logging.getLogger("posedot.service")
+_MSGPACK = zenoh.Encoding(wire.MSGPACK)
+_JSON = zenoh.Encoding.APPLICATION_JSON
 
 
 def key_to_s(keys):
@@ -75,3 +84,128 @@ class QueryOptions:
         # with limit, the first N in time order are returned, so the cap cannot be exceeded
         return cls(time_range, limit, cap if not get("limit") else math.inf, mode, window, window_samples,
                    mode or settings.estimator.modes[0], instant)
+
+
+class Queries:
+    """Answers `<prefix>/<body>/{state,estimate,pose}` and `<prefix>/@status` on a thread of its own.
+
+    zenoh's query callback only enqueues (a bounded queue: past it, a reply_err says so).
+    """
+
+    def __init__(self, settings: Settings, bodies, store, lock, status):
+        self.settings = settings
+        self.prefix = settings.output.prefix
+        self.bodies = bodies
+        self.store = store
+        self._lock = lock  # the service's: bodies and the store's chunks
+        self._status = status  # since -> the @status reply
+        self._queue: queue.Queue = queue.Queue(maxsize=1024)
+
+    def on_query(self, query: zenoh.Query) -> None:
+        try:
+            self._queue.put_nowait(query)
+        except queue.Full:
+            query.reply_err("posedot: too many queries in progress, try again")
+
+    def run(self, running) -> None:
+        """Answers until running is cleared, then refuses what is left."""
+        while running.is_set():
+            try:
+                query = self._queue.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            try:
+                self._reply(query)
+            except Exception as exc:  # noqa: BLE001 - a bad query must not stop the service
+                log.exception("query %s failed", query.selector)
+                query.reply_err(f"posedot: internal error answering {query.selector}: {exc}")
+            finally:
+                query.drop()
+        while True:
+            try:
+                self._queue.get_nowait().reply_err("posedot: shutting down")
+            except queue.Empty:
+                break
+
+    def _reply(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        if key == f"{self.prefix}/@status":
+            text = query.parameters.get("since")
+            try:
+                since = parse_time(text) if text else None
+                if since is not None and not math.isfinite(since):
+                    raise ValueError(f"{text!r} is not a finite time")
+            except ValueError as exc:
+                query.reply_err(f"posedot: {query.selector}: since: {exc}")
+                return
+            query.reply(key, json.dumps(self._status(since)), encoding=_JSON)
+            return
+        what = key.rsplit("/", 1)[-1]
+        try:
+            opts = QueryOptions.parse(query.parameters, self.settings)
+        except ValueError as exc:
+            query.reply_err(f"posedot: {query.selector}: {exc}")
+            return
+        replies = []
+        for track, data in self._snapshots(query, what, opts):
+            if data is not None:
+                replies.extend(self._render(track, what, data, opts))
+        if len(replies) > opts.cap:
+            query.reply_err(
+                f"posedot: {query.selector} matches {len(replies)} replies, over the server's cap of {opts.cap}; "
+                f"narrow _time or ask with limit=N (N <= {opts.cap})"
+            )
+            return
+        for k, payload in replies[: opts.limit]:
+            query.reply(k, payload, encoding=_MSGPACK)
+
+    def _snapshots(self, query, what: str, opts: QueryOptions) -> list:
+        """[(track, data)] of the bodies the query names, copied out of the store after folding what is pending."""
+        store = self.store
+        with self._lock:
+            poses, estimates = store.take_pending()
+            tracks = [t for b, t in self.bodies.tracks.items() if query.key_expr.intersects(zenoh.KeyExpr(f"{self.prefix}/{b}/{what}"))]
+            store.lock.acquire()
+        try:
+            store.fold(poses, estimates)
+            return [(track, store.snapshot(track, what, opts, self.settings.estimator.modes[0])) for track in tracks]
+        finally:
+            store.lock.release()
+
+    def _render(self, track, what: str, data, opts: QueryOptions) -> list:
+        kind, keys, rows, extra = data
+        out_key = f"{self.prefix}/{track.name}/{what}"
+        if kind == "pose":
+            res = []
+            for i in range(len(keys)):
+                t = keys[i].item()
+                msg = {("t_ns" if isinstance(t, int) else "t"): t, "valid": bool(rows[i, 7] > 0)}
+                if rows[i, 7] > 0:
+                    msg["p"], msg["q"] = rows[i, :3].tolist(), rows[i, 3:7].tolist()
+                res.append((out_key, wire.dumps(msg)))
+            return res
+        if kind == "state":
+            est = rows_to_estimates(keys, rows, self.settings.estimator, extra)
+            reading = track.imu.measure(est) if track.imu is not None else None
+            return [(out_key, payload) for payload in wire.pack_states_many(est, [track.tail] * len(est), reading)]
+        return self._reestimate(track, keys, rows, extra, opts, out_key)
+
+    def _reestimate(self, track, keys, rows, imu, opts: QueryOptions, out_key: str) -> list:
+        present = rows[:, 7] > 0
+        if present.sum() == 0:
+            return []
+        q = np.where(present[:, None], rows[:, 3:7], [1.0, 0, 0, 0])
+        est = posedot.estimate(keys, np.nan_to_num(rows[:, :3]), q, window=opts.window, window_samples=opts.window_samples,
+                               mode=opts.est_mode, valid=present, max_gap=self.settings.estimator.max_gap)
+        secs = key_to_s(keys)
+        if opts.instant is not None:
+            cand = np.flatnonzero(present)
+            pick = cand[np.argmin(np.abs(secs[cand] - opts.instant))] if len(cand) else None
+            idx = [] if pick is None else [int(pick)]
+        elif opts.time is not None:
+            idx = [i for i in np.flatnonzero(present) if opts.time.contains(secs[i])]
+        else:
+            idx = list(np.flatnonzero(present))
+        sub = est.take(np.asarray(idx, dtype=np.int64))
+        reading = imu.measure(sub) if imu is not None else None
+        return [(out_key, payload) for payload in wire.pack_states_many(sub, [track.tail] * len(sub), reading)]

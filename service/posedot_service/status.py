@@ -1,6 +1,8 @@
-"""Pieces of the @status reply."""
+"""The @status reply: settings in force, queue, processing latency, counters and every body's statistics."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -11,3 +13,54 @@ def percentiles(seconds: np.ndarray) -> dict:
         return {"samples": 0}
     p50, p99 = np.percentile(seconds, [50, 99]) * 1e3
     return {"samples": int(len(seconds)), "p50": round(float(p50), 3), "p99": round(float(p99), 3), "max": round(float(seconds.max() * 1e3), 3)}
+
+
+def body_status(bodies, engines, last_t: dict) -> dict:
+    out = {}
+    for name, tr in bodies.tracks.items():
+        latency = bodies.latency_ms[tr.slot]
+        out[name] = {
+            "received": int(bodies.received[tr.slot]),
+            "rejected": dict(tr.rejected),
+            "estimated": int(bodies.estimated[tr.slot]),
+            "published": int(bodies.published[tr.slot]),
+            "last_t": last_t.get(tr.slot),
+            "rate_hz": round(float(bodies.rate_hz[tr.slot]), 3),
+            "latency_ms": None if np.isnan(latency) else round(float(latency), 3),
+            "pending": engines.pending(tr.slot, tr.ns),
+        }
+    return out
+
+
+def status_reply(service, since: float | None = None) -> dict:
+    """The processing latency of the last 100k samples, or of those that arrived since then (Unix s)."""
+    s = service.settings
+    last_t = service.store.last_keys()  # newest folded pose of each body
+    with service.lock:
+        bodies = body_status(service.bodies, service.engines, last_t)
+        lat, arrival = list(service.latency), list(service.arrival)  # copies: the worker waits for this lock
+    lat, arrival = np.array(lat), np.array(arrival)
+    if since is not None:
+        lat, arrival = lat[arrival >= since], arrival[arrival >= since]
+    frame_pub = service.outputs.frame_pub
+    return {
+        "instance": s.instance,
+        "uptime_s": round(time.time() - service.started, 3),
+        "config": {
+            "input": s.input.key,
+            "frame_key": s.input.frame_key,
+            "output": f"{s.output.prefix}/<body>/state",
+            "frame_output": str(frame_pub.key_expr) if frame_pub is not None else None,
+            "window": s.estimator.window,
+            "window_samples": s.estimator.window_samples,
+            "modes": s.estimator.modes,
+            "bodies": s.input.bodies or "all",
+            "max_bodies": s.history.max_bodies,
+            "history_s": s.history.duration,
+            "queue": {"size": s.queue.size, "policy": s.queue.policy},
+        },
+        "queue": {"depth": len(service.input), "dropped": service.counters["dropped_queue"]},
+        "processing_latency_ms": {**percentiles(lat), "first_arrival_s": float(arrival.min()) if len(arrival) else None},
+        "counters": dict(service.counters),
+        "bodies": bodies,
+    }

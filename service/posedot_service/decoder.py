@@ -1,0 +1,194 @@
+"""A cycle's input samples decoded into chunks of arrays per time type, in arrival order.
+
+Single-pose msgpack messages are read in one compiled pass (fastwire.parse_poses) and,
+when all are of known bodies in their time type, go into the chunks at once; canonical
+frames go through fastwire.parse_frame and a cached layout of their body list; anything
+else is decoded one by one with the generic codecs, which name what is wrong.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from posedot.errors import InvalidPose
+
+from . import fastwire, ros2, wire
+from .bodies import Bodies
+from .ingest import Columns
+
+POSE, FRAME, ROS2_POSE = 0, 1, 2  # input kinds
+_NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
+_NO_Q = [1.0, 0.0, 0.0, 0.0]
+
+
+class Decoder:
+    def __init__(self, settings, bodies: Bodies, counters, log):
+        self.settings = settings
+        self.bodies = bodies
+        self.counters = counters
+        self._log = log
+        self._xyzw = settings.input.quat_order == "xyzw"
+        template = settings.input.key
+        self._body_chunk = template.split("/").index("{body}")
+        self.pose_expr = template.replace("{body}", "*")
+        # rmw_zenoh: <domain>/<topic>/<type>/<type hash>; Humble sends TypeHashNotSupported
+        r = settings.ros2
+        topic = r.pose_topic.strip("/")
+        self.ros_expr = f"{r.domain}/{topic.replace('{body}', '*')}/{ros2.dds_type_name(ros2.POSE_STAMPED)}/*"
+        self._ros_body_chunk = 1 + topic.split("/").index("{body}")
+
+    def inputs(self) -> list:
+        """(kind, key expression, encoding or None: the sample's own) of each subscription."""
+        s = self.settings
+        out = [(POSE, self.pose_expr, None)]
+        if s.input.frame_key:
+            out.append((FRAME, s.input.frame_key, None))
+        if s.ros2.enabled:
+            out.append((ROS2_POSE, self.ros_expr, "application/cdr"))
+        return out
+
+    def decode(self, items: list) -> dict:
+        """{False: [...], True: [...]}: per time type, (slots, t, P, Q, valid) arrays in arrival order."""
+        chunks: dict = {False: [], True: []}
+        jsons = {e for e in {item[3] for item in items} if wire.is_json(e)}  # a cycle has one or two encodings
+        plain = [k for k, item in enumerate(items) if item[0] == POSE and item[3] not in jsons]
+        parsed = None
+        if plain:  # single-pose msgpack messages, read in one compiled pass
+            parsed = fastwire.parse_poses([items[k][2] for k in plain])
+            if self._xyzw:
+                p_Q = parsed[5][:, [3, 0, 1, 2]]
+                p_Q[~parsed[6]] = (1.0, 0.0, 0.0, 0.0)
+                parsed = (*parsed[:5], p_Q, parsed[6])
+        if not (parsed is not None and len(plain) == len(items) and self._known_poses(items, parsed, chunks)):
+            self._decode_each(items, plain, parsed, chunks)
+        return chunks
+
+    def _known_poses(self, items, parsed, chunks: dict) -> bool:
+        """A cycle of single-pose messages of bodies already seen, in their time type, into chunks at once.
+
+        False (nothing done): something needs the one-by-one path (a new or refused
+        body, a message fastwire declined, a time type that differs from the body's).
+        """
+        ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed
+        if not ok.all():
+            return False
+        bodies = self.bodies
+        key_slot = bodies.key_slot
+        try:
+            slots = np.fromiter((key_slot[item[1]] for item in items), np.int64, len(items))
+        except KeyError:
+            return False
+        if (bodies.slot_ns[slots] != p_ns).any():
+            return False
+        n = len(bodies)
+        bodies.received[:n] += np.bincount(slots, minlength=n)
+        np.maximum.at(bodies.queued_at, slots, [item[4] for item in items])  # a body's latest sample sets it (repeated slots)
+        for ns in (False, True):
+            rows = p_ns == ns
+            if rows.all():
+                chunks[ns].append((slots, p_ti if ns else p_tf, p_P, p_Q, p_valid))
+            elif rows.any():
+                chunks[ns].append((slots[rows], (p_ti if ns else p_tf)[rows], p_P[rows], p_Q[rows], p_valid[rows]))
+        return True
+
+    def _decode_each(self, items: list, plain: list, parsed, chunks: dict) -> None:
+        """The cycle's samples into chunks one by one (plain[k]: the k-th parsed row's item), in arrival order."""
+        cols = {False: Columns(), True: Columns()}  # rows decoded one by one, not yet in chunks
+        row_of = dict(zip(plain, range(len(plain))))
+        ok = parsed[0] if parsed is not None else None
+        for k, (kind, key, payload, encoding, queued_at) in enumerate(items):
+            if kind == FRAME and not wire.is_json(encoding):
+                fast = fastwire.parse_frame(payload)
+                if fast is not None and self._fast_frame(fast, queued_at, chunks, cols):
+                    continue
+            elif kind == POSE and (j := row_of.get(k)) is not None and ok[j]:
+                self._parsed_pose(key, parsed, j, queued_at, cols)
+                continue
+            self._generic(kind, key, payload, encoding, queued_at, cols)
+        for ns in (False, True):
+            cols[ns].move_to(chunks[ns], ns)
+
+    def _parsed_pose(self, key, parsed, j, queued_at, cols) -> None:
+        _, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed
+        bodies = self.bodies
+        track = bodies.track(key.split("/")[self._body_chunk])
+        if track is None:
+            return
+        bodies.key_slot[key] = track.slot
+        bodies.received[track.slot] += 1
+        bodies.queued_at[track.slot] = queued_at
+        ns = bool(p_ns[j])
+        t = int(p_ti[j]) if ns else float(p_tf[j])
+        if bodies.same_time_type(track, ns, t):
+            valid = bool(p_valid[j])
+            cols[ns].add(track.slot, t, p_P[j] if valid else _NO_P, p_Q[j] if valid else _NO_Q, valid)
+
+    def _generic(self, kind, key, payload, encoding, queued_at, cols) -> None:
+        bodies = self.bodies
+        body = key.split("/")[self._body_chunk if kind == POSE else self._ros_body_chunk] if kind != FRAME else None
+        try:
+            entries = self._entries(kind, body, payload, encoding)
+        except InvalidPose as exc:
+            self.counters["malformed"] += 1
+            self._log.warning(key, exc.reason, str(exc))
+            track = bodies.track(body) if body is not None else None
+            if track is not None:  # counted on the body
+                bodies.received[track.slot] += 1
+                track.rejected[exc.reason] += 1
+            return
+        for name, t, p, qv, valid in entries:
+            track = bodies.track(name)
+            if track is None:
+                continue
+            bodies.received[track.slot] += 1
+            bodies.queued_at[track.slot] = queued_at
+            if kind == FRAME:
+                bodies.framed[track.slot] = True
+            ns = isinstance(t, int)
+            if not bodies.same_time_type(track, ns, t):
+                continue
+            cols[ns].add(track.slot, t, p if valid else _NO_P, qv if valid else _NO_Q, valid)
+
+    def _entries(self, kind, body, payload, encoding) -> list:
+        """(body, t, p, q wxyz, valid) of a sample, by the generic codecs; InvalidPose names what is wrong."""
+        if kind == ROS2_POSE:  # ROS 2 PoseStamped in CDR: stamp from the header, quaternion made wxyz
+            t, _, p, qv = ros2.decode_pose_stamped(payload)
+            return [(body, t, p, qv, True)]
+        obj = wire.loads(payload, encoding)
+        if kind == POSE:
+            entries = [(body, t, p, qv, valid) for t, p, qv, valid in wire.decode_poses(obj)]
+        else:
+            t, found = wire.decode_frame(obj)
+            entries = [(name, t, p, qv, valid) for name, p, qv, valid in found]
+        if self._xyzw:  # the engines take wxyz
+            entries = [(n, t, p, qv if qv is None else [qv[3], qv[0], qv[1], qv[2]], v) for n, t, p, qv, v in entries]
+        return entries
+
+    def _fast_frame(self, fast, queued_at: float, chunks: dict, cols: dict) -> bool:
+        """A frame read by fastwire into chunks; False (nothing done) to decode it the generic way."""
+        t, names_key, P, Q, valid = fast
+        ns = isinstance(t, int)
+        bodies = self.bodies
+        layout = bodies.frame_layout(names_key, ns)
+        if layout is None:
+            return False
+        c = self.counters
+        if layout.ignored:
+            c["ignored_body_samples"] += layout.ignored
+        if layout.refused:
+            c["rejected_body_samples"] += layout.refused
+            self._log.warning("bodies", "max_bodies", f"frame bodies rejected: max_bodies={self.settings.history.max_bodies} reached")
+        for track in layout.mismatched:
+            bodies.same_time_type(track, ns, t)
+        bodies.received[layout.counted] += 1
+        bodies.queued_at[layout.counted] = queued_at
+        if len(layout.slots):
+            if layout.keep is not None:
+                P, Q, valid = P[layout.keep], Q[layout.keep], valid[layout.keep]
+            if self._xyzw:
+                Q = Q[:, [3, 0, 1, 2]]
+                Q[~valid] = (1.0, 0.0, 0.0, 0.0)
+            for other in (False, True):  # arrival order is kept across decoders
+                cols[other].move_to(chunks[other], other)
+            chunks[ns].append((layout.slots, np.full(len(layout.slots), t, dtype=np.int64 if ns else np.float64), P, Q, valid))
+        return True

@@ -1,0 +1,39 @@
+"""The estimators: one MultiStreamingEstimator per mode and time type, over every body's slot."""
+
+from __future__ import annotations
+
+from posedot.multistream import MultiStreamingEstimator
+
+from .config import EstimatorSettings
+
+
+class Engines:
+    """Estimators made on first use and grown with the bodies (not sized for max_bodies: growing copies every slot)."""
+
+    def __init__(self, settings: EstimatorSettings):
+        self.settings = settings
+        self._engines: dict = {}  # (mode, ns) -> MultiStreamingEstimator
+
+    def get(self, mode: str, ns: bool, bodies: int) -> MultiStreamingEstimator:
+        engine = self._engines.get((mode, ns))
+        if engine is None:
+            e = self.settings
+            engine = self._engines[(mode, ns)] = MultiStreamingEstimator(
+                max(8, bodies), **e.window_kwargs(), mode=mode, ns=ns,
+                quat_order="wxyz", max_gap=e.max_gap, min_samples=e.min_samples,
+            )
+        elif engine.slots < bodies:
+            engine.add_slots(max(bodies, 2 * engine.slots) - engine.slots)
+        return engine
+
+    def flush(self):
+        """Every pending estimate of every engine: [(mode, slots, estimates)]."""
+        out = []
+        for (mode, _), engine in self._engines.items():
+            slots, est, _ = engine.flush()
+            out.append((mode, slots, est))
+        return out
+
+    def pending(self, slot: int, ns: bool | None) -> dict:
+        """mode -> poses of the body not yet estimated."""
+        return {m: e.pending(slot) if slot < e.slots else 0 for (m, e_ns), e in self._engines.items() if e_ns == ns}

@@ -1,0 +1,112 @@
+"""The bodies' histories: raw poses and estimates, folded from the worker's chunks, and snapshots for queries."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+import posedot
+from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
+
+from .config import HistorySettings
+from .history import Histories
+from .queries import QueryOptions, sample_margin
+from .timerange import TimeRange
+
+EST_WIDTH = N_OUT + 1 + 7  # solved row, n, p, q
+POSE_WIDTH = 8  # p, q, present
+
+
+class Store:
+    """Chunks from the worker (under the service's lock) and the bounded histories (under `lock`).
+
+    The worker only appends chunks; folding them into the histories, one compiled call
+    per table, happens on another thread or before a query reads them.
+    """
+
+    def __init__(self, settings: HistorySettings):
+        self.settings = settings
+        self.lock = threading.Lock()  # the histories; taken after the service's lock
+        self._pose_chunks: list = []  # accepted poses not yet folded
+        self._est_chunks: dict = {}  # mode -> estimates not yet folded
+        self.poses: dict = {}  # ns -> Histories of every body's raw poses (and dropouts)
+        self.estimates: dict = {}  # (mode, ns) -> Histories of every body's estimates
+
+    # -- the worker's side (under the service's lock) ---------------------------------
+    def add_poses(self, slots, t, rows) -> None:
+        self._pose_chunks.append((slots, t, rows))
+
+    def add_estimates(self, mode: str, slots, est: posedot.Estimates) -> None:
+        table = np.empty((len(est), EST_WIDTH))  # built here, a little per cycle, so folds stay short
+        for j, name in enumerate(OUTPUTS):
+            table[:, 3 * j : 3 * j + 3] = getattr(est, name)
+        table[:, OUT_VALID] = est.valid
+        table[:, N_OUT] = est.n
+        table[:, N_OUT + 1 : N_OUT + 4] = est.p
+        table[:, N_OUT + 4 :] = est.q
+        self._est_chunks.setdefault(mode, []).append((slots, est.t, table))
+
+    def take_pending(self):
+        """The chunks not yet folded, handed over (the caller holds the service's lock)."""
+        poses, estimates = self._pose_chunks, self._est_chunks
+        self._pose_chunks, self._est_chunks = [], {}
+        return poses, estimates
+
+    # -- the histories (under lock) ------------------------------------------------------
+    def fold(self, pose_chunks: list, est_chunks: dict) -> None:
+        """Move poses and estimates of past cycles into the bodies' bounded histories."""
+        for ns in (False, True):
+            self._fold_into(self.poses, ns, ns, POSE_WIDTH, pose_chunks)
+            for mode, chunks in est_chunks.items():
+                self._fold_into(self.estimates, (mode, ns), ns, EST_WIDTH, chunks)
+
+    def _fold_into(self, tables: dict, key, ns: bool, width: int, chunks: list) -> None:
+        """One append of all chunks of a time type: each compiled call gives up the GIL, and taking it
+        back costs this thread and the worker a switch (up to the switch interval) whenever the worker is busy."""
+        mine = [c for c in chunks if (c[1].dtype.kind == "i") == ns]
+        if not mine:
+            return
+        if len(mine) == 1:
+            slots, keys, rows = mine[0]
+        else:
+            slots, keys, rows = (np.concatenate([c[k] for c in mine]) for k in range(3))
+        table = tables.get(key)
+        if table is None:
+            s = self.settings
+            table = tables[key] = Histories(width, s.duration, s.max_samples, ns=ns)
+        table.append(slots, keys, rows)
+
+    def last_keys(self) -> dict:
+        """slot -> newest folded pose time."""
+        with self.lock:
+            tables = list(self.poses.values())
+            return {slot: t for table in tables for slot in range(table.slots) if (t := table.last_key(slot)) is not None}
+
+    def snapshot(self, track, what: str, opts: QueryOptions, default_mode: str):
+        """Copy what a query needs out of the histories (under lock): (kind, keys, rows, extra) or None."""
+        slot = track.slot
+        if what == "state":
+            mode = opts.mode or default_mode
+            hist = self.estimates.get((mode, track.ns))
+            if hist is None or hist.count(slot) == 0:
+                return None
+            n = hist.count(slot)
+            sl = slice(n - 1, n) if opts.time is None else hist.select(slot, opts.time)
+            return ("state", hist.keys(slot)[sl].copy(), hist.rows(slot)[sl].copy(), mode)
+        poses = self.poses.get(track.ns)
+        if poses is None or poses.count(slot) == 0:
+            return None
+        if what == "pose":
+            sl = slice(None) if opts.time is None else poses.select(slot, opts.time)
+            return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
+        # estimate: raw poses around the range, re-estimated outside the lock
+        margin = opts.window if opts.window_samples is None else sample_margin(poses.keys(slot), opts.window_samples)
+        if opts.instant is not None:
+            rng = TimeRange(opts.instant - margin, opts.instant + margin)
+        elif opts.time is not None:
+            rng = TimeRange(opts.time.start - margin, opts.time.end + margin)
+        else:
+            rng = TimeRange()
+        sl = poses.select(slot, rng)
+        return ("estimate", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), track.imu)
