@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import socket
 import threading
 import time
@@ -10,6 +9,7 @@ import time
 import zenoh
 
 from posedot_service import wire
+from posedot_service.zconfig import zenoh_config
 
 
 def free_port() -> int:
@@ -19,12 +19,7 @@ def free_port() -> int:
 
 
 def config(listen=None, connect=None, mode: str = "peer") -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
-    c.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
-    return c
+    return zenoh_config(mode=mode, listen=[listen] if listen else [], connect=[connect] if connect else [])
 
 
 def endpoint(port: int) -> str:

@@ -25,6 +25,8 @@ import msgpack
 import numpy as np
 import zenoh
 
+from .zconfig import zenoh_config
+
 
 def _free_port() -> int:
     import socket
@@ -35,12 +37,7 @@ def _free_port() -> int:
 
 
 def _conf(listen=None, connect=None) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
-    c.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
-    return c
+    return zenoh_config(listen=[listen] if listen else [], connect=[connect] if connect else [])
 
 
 class _Counter:

@@ -16,6 +16,7 @@ import numpy as np
 import zenoh
 
 from posedot.synthetic import truth
+from posedot_service.zconfig import zenoh_config
 
 
 def main() -> None:
@@ -29,11 +30,7 @@ def main() -> None:
     ap.add_argument("--frame-key", default="mocap/frame")
     ap.add_argument("--start-at", type=float, default=0.0, help="wall time to start at (to line up with a subscriber)")
     args = ap.parse_args()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
-    session = zenoh.open(conf)
+    session = zenoh.open(zenoh_config(connect=[args.connect]))
     names = [f"b{k:03d}" for k in range(args.bodies)]
     enc = zenoh.Encoding("application/msgpack")
     block = zenoh.CongestionControl.BLOCK  # a benchmark must not drop at the source

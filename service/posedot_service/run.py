@@ -12,27 +12,15 @@ import zenoh
 
 from .config import Settings, SettingsError, load_settings
 from .service import Service
+from .zconfig import zenoh_config as build
 
 
 def zenoh_config(settings: Settings, zenoh_config_file=None, listen=None, connect=None) -> zenoh.Config:
-    """zenoh's own JSON5 file as given, or one built from [zenoh]; --listen/--connect add endpoints."""
+    """zenoh's own JSON5 file as given, or one built from [zenoh]; --listen/--connect replace its endpoints."""
+    z = settings.zenoh
     if zenoh_config_file:
-        conf = zenoh.Config.from_file(str(zenoh_config_file))
-    else:
-        z = settings.zenoh
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps(z.mode))
-        conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
-        conf.insert_json5("timestamping/enabled", "true")  # zenoh stamps each estimate, not Python
-        if not listen:
-            conf.insert_json5("listen/endpoints", json.dumps(z.listen))
-        if not connect:
-            conf.insert_json5("connect/endpoints", json.dumps(z.connect))
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(listen))
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(connect))
-    return conf
+        return build(file=zenoh_config_file, listen=listen or (), connect=connect or ())
+    return build(mode=z.mode, listen=listen or z.listen, connect=connect or z.connect, multicast=z.multicast_scouting, timestamping=True)
 
 
 def _timestamping(conf: zenoh.Config) -> bool:

@@ -135,19 +135,11 @@ def _with_session(args, command: str, work) -> int:
 
 def _client_session(args, command: str):
     """A zenoh session for the client commands: --zenoh-config, or a peer on --connect/--listen."""
-    import json
-
     import zenoh
 
-    conf = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
-    if not args.zenoh_config:
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-    if args.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(args.connect))
-    if args.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(args.listen))
-    session = zenoh.open(conf)
+    from posedot_service.zconfig import zenoh_config
+
+    session = zenoh.open(zenoh_config(file=args.zenoh_config, listen=args.listen or (), connect=args.connect or ()))
     if getattr(args, "wait", 0):
         deadline = time.monotonic() + args.wait
         while not [r for r in session.liveliness().get("posedot/@alive/*") if r.ok]:

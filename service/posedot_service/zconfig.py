@@ -1,0 +1,30 @@
+"""The one way posedot builds a zenoh configuration: for serve, the client commands, the benchmarks and the tests."""
+
+from __future__ import annotations
+
+import json
+
+import zenoh
+
+
+def zenoh_config(*, file=None, mode: str = "peer", listen=(), connect=(), multicast: bool = False,
+                 timestamping: bool = False) -> zenoh.Config:
+    """zenoh's own JSON5 file as given, or a session of this mode; listen/connect, when given, replace the endpoints.
+
+    Multicast scouting is off unless asked for: endpoints are explicit.
+    """
+    if file:
+        conf = zenoh.Config.from_file(str(file))
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(mode))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+        if timestamping:  # zenoh stamps each sample on receipt and each put, not Python
+            conf.insert_json5("timestamping/enabled", "true")
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if file and listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if file and connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
