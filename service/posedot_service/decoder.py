@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from posedot.errors import InvalidPose
+from posedot.validation import to_wxyz
 
 from . import fastwire, ros2, wire
 from .bodies import Bodies
@@ -56,7 +57,7 @@ class Decoder:
         if plain:  # single-pose msgpack messages, read in one compiled pass
             parsed = fastwire.parse_poses([items[k][2] for k in plain])
             if self._xyzw:
-                p_Q = parsed[5][:, [3, 0, 1, 2]]
+                p_Q = to_wxyz(parsed[5], "xyzw")
                 p_Q[~parsed[6]] = (1.0, 0.0, 0.0, 0.0)
                 parsed = (*parsed[:5], p_Q, parsed[6])
         if not (parsed is not None and len(plain) == len(items) and self._known_poses(items, parsed, chunks)):
@@ -161,7 +162,7 @@ class Decoder:
             t, found = wire.decode_frame(obj)
             entries = [(name, t, p, qv, valid) for name, p, qv, valid in found]
         if self._xyzw:  # the engines take wxyz
-            entries = [(n, t, p, qv if qv is None else [qv[3], qv[0], qv[1], qv[2]], v) for n, t, p, qv, v in entries]
+            entries = [(n, t, p, qv if qv is None else to_wxyz(qv, "xyzw"), v) for n, t, p, qv, v in entries]
         return entries
 
     def _fast_frame(self, fast, queued_at: float, chunks: dict, cols: dict) -> bool:
@@ -186,7 +187,7 @@ class Decoder:
             if layout.keep is not None:
                 P, Q, valid = P[layout.keep], Q[layout.keep], valid[layout.keep]
             if self._xyzw:
-                Q = Q[:, [3, 0, 1, 2]]
+                Q = to_wxyz(Q, "xyzw")
                 Q[~valid] = (1.0, 0.0, 0.0, 0.0)
             for other in (False, True):  # arrival order is kept across decoders
                 cols[other].move_to(chunks[other], other)

@@ -24,26 +24,6 @@ MSGPACK = "application/msgpack"
 JSON = "application/json"
 
 
-class PoseMessage(BaseModel):
-    """One pose: t (float s) or t_ns (int ns), p [x, y, z], q [w, x, y, z]; valid false = tracking lost."""
-
-    model_config = ConfigDict(extra="allow")
-    t: float | None = None
-    t_ns: int | None = None
-    p: list[float] | None = None
-    q: list[float] | None = None
-    valid: bool = True
-
-
-class FrameMessage(BaseModel):
-    """Many bodies at one time: {"t": ..., "bodies": {"<name>": {"p": ..., "q": ...}}}."""
-
-    model_config = ConfigDict(extra="allow")
-    t: float | None = None
-    t_ns: int | None = None
-    bodies: dict[str, PoseMessage]
-
-
 class ImuMessage(BaseModel):
     accel: list[float]
     gyro: list[float]
@@ -70,7 +50,7 @@ class StateMessage(BaseModel):
     sigma_alpha: list[float]
     n: int
     valid: bool
-    window: float
+    window: float | None  # NaN (msgpack) or None (JSON) with a window of window_samples
     mode: str
     imu: ImuMessage | None = None
 

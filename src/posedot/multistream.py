@@ -17,7 +17,7 @@ from numba import njit
 from .batch import Estimates
 from .regression import N_FEATURES, N_OUT, add_features, direct_sums, is_narrow, prefix_sums, solve_windows, solve_windows_parallel
 from .timebase import beyond, span
-from .validation import QUAT_NORM_TOLERANCE, check_quat_order, problem_message
+from .validation import QUAT_NORM_TOLERANCE, check_quat_order, problem_message, to_wxyz
 from .windows import Window
 
 # per-slot integer state
@@ -279,7 +279,7 @@ class MultiStreamingEstimator:
         p = np.ascontiguousarray(p, dtype=np.float64).reshape(n, 3)
         q = np.ascontiguousarray(q, dtype=np.float64).reshape(n, 4)
         if self.quat_order == "xyzw":
-            q = np.ascontiguousarray(q[:, [3, 0, 1, 2]])
+            q = np.ascontiguousarray(to_wxyz(q, "xyzw"))
         valid = np.ones(n, dtype=np.bool_) if valid is None else np.ascontiguousarray(valid, dtype=np.bool_)
         return self._run(slots, t, p, q, valid, flush_all=False)
 

@@ -9,7 +9,7 @@ import numpy as np
 from .batch import Estimates
 from .errors import InvalidPose
 from .multistream import MultiStreamingEstimator, rejection
-from .validation import check_quat_order
+from .validation import check_quat_order, to_wxyz
 from .windows import Window
 
 
@@ -94,7 +94,7 @@ class StreamingEstimator:
         taken[index[codes == 0]] = True
         for k in np.flatnonzero(codes):
             i = int(index[k])
-            qk = Q[k][[3, 0, 1, 2]] if self.quat_order == "xyzw" else Q[k]
+            qk = to_wxyz(Q[k], self.quat_order)
             reason, msg = rejection(codes[k], t[i], P[k], qk)
             rejected.append(Rejection(base + i, _plain(t[i]), reason, msg))
         rejected.sort(key=lambda r: r.index)

@@ -18,9 +18,13 @@ def check_quat_order(quat_order: str) -> None:
         raise ValueError(f"quat_order must be 'wxyz' or 'xyzw', not {quat_order!r}")
 
 
-def to_wxyz(q: np.ndarray, quat_order: str) -> np.ndarray:
+def to_wxyz(q, quat_order: str) -> np.ndarray:
+    """Quaternions (..., 4) in posedot's [w, x, y, z], from quat_order's: the one place the order is turned.
+
+    xyzw gives a new array; wxyz returns q as it is.
+    """
     check_quat_order(quat_order)
-    return q[..., [3, 0, 1, 2]] if quat_order == "xyzw" else q
+    return np.asarray(q)[..., [3, 0, 1, 2]] if quat_order == "xyzw" else q
 
 
 def check_arrays(t, p, q, quat_order: str = "wxyz", present=None):
