@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import posedot
-from posedot.csvio import CsvError, read_poses
+from posedot.recordings import CsvError, read_poses
 from posedot.synthetic import jittered_times, truth
 
 from test_cli import read, run

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import posedot
-import posedot.csvio
+import posedot.recordings
 from posedot.synthetic import jittered_times, truth
 
 DATA = Path(__file__).parent / "data"
@@ -51,7 +51,7 @@ def test_estimate_broad_excerpt(tmp_path):
     tab_t = np.array([float(r[0]) for r in src_rows])
     col = header.index("omega_y")
     got = np.array([float(r[col]) for r in rows])
-    tab = posedot.csvio.read_pose_csv(DATA / "broad_15_excerpt.csv")
+    tab = posedot.recordings.read_pose_csv(DATA / "broad_15_excerpt.csv")
     est = posedot.estimate(tab_t, np.nan_to_num(tab.p), np.where(tab.present[:, None], tab.q, [1, 0, 0, 0]), window=0.05, valid=tab.present)
     ok = est.valid
     np.testing.assert_allclose(got[ok], est.omega[ok, 1], rtol=1e-9, atol=1e-12)

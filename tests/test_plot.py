@@ -45,8 +45,8 @@ def test_plot_without_reference_and_bad_input(tmp_path):
 
 
 def test_each_panel_draws_the_estimates_and_their_bands(tmp_path):
-    from posedot.csvio import read_pose_csv
     from posedot.plot import AXES, QUANTITIES, draw
+    from posedot.recordings import read_pose_csv
 
     result = tmp_path / "r.csv"
     run("estimate", DATA / "broad_07_excerpt.csv", "-o", result, "--window", "0.03", "--imu-lever-arm", "0,0,0")

@@ -8,7 +8,7 @@ import pytest
 import posedot
 from posedot import paper
 from posedot.compare import compare_gyro, interior
-from posedot.csvio import read_pose_csv
+from posedot.recordings import read_pose_csv
 
 DATA = Path(__file__).parent / "data"
 

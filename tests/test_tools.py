@@ -13,7 +13,7 @@ import zenoh
 
 import posedot
 from posedot.compare import compare_gyro, interior
-from posedot.csvio import read_pose_csv
+from posedot.recordings import read_pose_csv
 from posedot_service import Service, load_settings
 
 from zenoh_helpers import Collector, config, endpoint, free_port, settle, wait_for

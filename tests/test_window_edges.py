@@ -14,7 +14,7 @@ import pytest
 
 import posedot
 from posedot import paper
-from posedot.csvio import read_pose_csv
+from posedot.recordings import read_pose_csv
 
 RATES = (100, 120, 200, 240, 360)
 MODEL_BIAS = 0.025  # m/s²: the model's own error on this motion at Δt = 0.1 s (0.018-0.020 measured)

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import zenoh
 
-from posedot.csvio import output_columns, read_poses
+from posedot.recordings import output_columns, read_poses
 
 from . import wire
 

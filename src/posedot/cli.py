@@ -41,7 +41,7 @@ def _float_list(text: str) -> list[float]:
 def cmd_estimate(args) -> int:
     from . import VirtualImu, estimate
     from .batch import Estimates
-    from .csvio import CsvError, write_estimates_csv
+    from .recordings import CsvError, write_estimates_csv
 
     try:
         imu = None
@@ -78,7 +78,7 @@ def cmd_estimate(args) -> int:
 
 def _read_for_estimate(path, quat_order="wxyz", on_error="raise", extra_columns=(), format=None, topic=None, frame=None):
     """A recording as arrays estimate() takes: (table, kept rows, t, p, q, present)."""
-    from .csvio import read_poses
+    from .recordings import read_poses
 
     table = read_poses(path, format=format, quat_order=quat_order, on_error=on_error, extra_columns=extra_columns, topic=topic, frame=frame)
     kept = np.flatnonzero(~table.skipped)
@@ -91,7 +91,7 @@ def _read_for_estimate(path, quat_order="wxyz", on_error="raise", extra_columns=
 def cmd_compare(args) -> int:
     from . import estimate
     from .compare import compare_gyro
-    from .csvio import CsvError
+    from .recordings import CsvError
 
     try:
         table, kept, t, p, q, present = _read_for_estimate(args.input, args.quat_order, extra_columns=args.gyro_columns)
@@ -154,7 +154,7 @@ def _client_session(args, command: str):
 def cmd_replay(args) -> int:
     from posedot_service.tools import replay
 
-    from .csvio import CsvError
+    from .recordings import CsvError
 
     body = args.body or Path(args.input).stem
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .csvio import CsvError, PoseTable, _finish, _Spec
+from .table import CsvError, PoseTable, Spec, finish
 
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped", "tf2_msgs/msg/TFMessage")
 
@@ -64,9 +64,9 @@ def read_bag(path, topic: str | None, frame: str | None = None) -> PoseTable:
     stamps = [stamps[i] for i in order]
     poses = [poses[i] for i in order]
     n = len(stamps)
-    spec = _Spec("t_ns", 0, [], ["px", "py", "pz", "qw", "qx", "qy", "qz"], [], [], 0)
+    spec = Spec("t_ns", 0, [], ["px", "py", "pz", "qw", "qx", "qy", "qz"], [], [], 0)
     lines = list(range(n))  # "line" k is the k-th message, in stamp order
-    return _finish(path, spec, [str(s) for s in stamps], stamps, poses, [True] * n, [[] for _ in range(n)], {}, lines, "wxyz", "skip")
+    return finish(path, spec, [str(s) for s in stamps], stamps, poses, [True] * n, [[] for _ in range(n)], {}, lines, "wxyz", "skip")
 
 
 def _poses_of(msg, msgtype: str):

@@ -1,0 +1,43 @@
+"""Estimates out: one CSV row per input row."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..batch import Estimates
+from ..imu import ImuReading
+from .table import PoseTable, progress
+
+
+def output_columns(time_column: str, with_imu: bool) -> list[str]:
+    cols = [time_column, "valid", "n"]
+    for name in ("v", "omega", "a", "alpha", "v_world", "a_world"):
+        cols += [f"{name}_{c}" for c in "xyz"]
+    for name in ("v", "omega", "a", "alpha"):
+        cols += [f"sigma_{name}_{c}" for c in "xyz"]
+    if with_imu:
+        cols += [f"imu_accel_{c}" for c in "xyz"] + [f"imu_gyro_{c}" for c in "xyz"]
+    return cols
+
+
+def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading | None = None) -> None:
+    """One row per input row: time as written, valid, n, the estimates, sigma, and the IMU if given."""
+    blocks = [est.valid[:, None].astype(float), est.n[:, None].astype(float)]
+    blocks += [getattr(est, k) for k in ("v", "omega", "a", "alpha", "v_world", "a_world")]
+    blocks += [getattr(est, "sigma_" + k) for k in ("v", "omega", "a", "alpha")]
+    if imu is not None:
+        blocks += [imu.accel, imu.gyro]
+    values = np.concatenate(blocks, axis=1)
+    fmt = ["%d", "%d"] + ["%.10g"] * (values.shape[1] - 2)
+    header = ",".join(output_columns(table.time_column, imu is not None))
+    chunk = 20000
+    with open(path, "w", newline="") as fh, progress(len(values), Path(path).name) as bar:
+        bar.unit, bar.unit_scale = "row", False
+        fh.write(header + "\n")
+        for a in range(0, len(values), chunk):
+            rows = values[a : a + chunk]
+            lines = [",".join((tt, *(f % v for f, v in zip(fmt, r)))) for tt, r in zip(table.t_text[a : a + chunk], rows.tolist())]
+            fh.write("\n".join(lines) + "\n")
+            bar.update(len(rows))

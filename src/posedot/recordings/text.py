@@ -1,0 +1,101 @@
+"""Text recordings: posedot CSV, TUM trajectories, EuRoC/ASL CSV."""
+
+from __future__ import annotations
+
+import csv
+
+from .table import POSE_COLUMNS, CsvError, PoseTable, Spec, is_float, open_text, parse_rows
+
+
+def read_pose_csv(path, quat_order: str = "wxyz", on_error: str = "raise", extra_columns=()) -> PoseTable:
+    """Read a CSV with a header naming t (or t_ns), px, py, pz, qw, qx, qy, qz.
+
+    Other columns are ignored. A row whose pose fields are empty or NaN is a
+    dropout. A malformed row (unparsable, wrong field count, non-increasing
+    time, infinite values, a zero or far-from-unit quaternion) raises
+    CsvError naming its line, or with on_error="skip" is skipped and listed.
+    The quaternion columns keep their names; quat_order="xyzw" says the file
+    stores them in that order.
+    """
+    with open_text(path) as (fh, bar):
+        reader = csv.reader(fh)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise CsvError(path, "file is empty; expected a header naming t (or t_ns), px, py, pz, qw, qx, qy, qz") from None
+        time_column = "t_ns" if "t_ns" in header and "t" not in header else "t"
+        missing = [c for c in (time_column, *POSE_COLUMNS, *extra_columns) if c not in header]
+        if missing:
+            raise CsvError(path, f"header lacks column(s) {', '.join(missing)}; it has {', '.join(header)}", line=1)
+        spec = Spec(
+            time_column=time_column,
+            time_index=header.index(time_column),
+            pose_index=[header.index(c) for c in POSE_COLUMNS],
+            pose_names=list(POSE_COLUMNS),
+            extra_index=[header.index(c) for c in extra_columns],
+            extra_names=list(extra_columns),
+            width=len(header),
+        )
+        rows = ((reader.line_num, row) for row in reader)
+        return parse_rows(path, rows, spec, bar, quat_order, on_error)
+
+
+def read_tum(path, on_error: str = "raise") -> PoseTable:
+    """A TUM trajectory: `t tx ty tz qx qy qz qw` per line, whitespace-separated, '#' comments."""
+    spec = Spec("t", 0, [1, 2, 3, 7, 4, 5, 6], ["tx", "ty", "tz", "qw", "qx", "qy", "qz"], [], [], 8)
+    with open_text(path) as (fh, bar):
+        rows = ((k, line.split()) for k, line in enumerate(fh, start=1) if line.strip() and not line.lstrip().startswith("#"))
+        return parse_rows(path, rows, spec, bar, "wxyz", on_error)
+
+
+def read_euroc(path, on_error: str = "raise") -> PoseTable:
+    """EuRoC/ASL `vicon0/data.csv` or ground truth: `#timestamp [ns], p_RS_R_x [m], ..., q_RS_w [], ...` (wxyz)."""
+    with open_text(path) as (fh, bar):
+        reader = csv.reader(fh)
+        header = [h.strip() for h in next(reader, [])]
+        names = [h.split(" [")[0].lstrip("#").strip() for h in header]
+        want = ["timestamp", "p_RS_R_x", "p_RS_R_y", "p_RS_R_z", "q_RS_w", "q_RS_x", "q_RS_y", "q_RS_z"]
+        missing = [c for c in want if c not in names]
+        if missing:
+            raise CsvError(path, f"not an EuRoC pose file: header lacks {', '.join(missing)}", line=1)
+        spec = Spec(
+            "t_ns", names.index("timestamp"), [names.index(c) for c in want[1:]], want[1:], [], [], len(header)
+        )
+        rows = ((reader.line_num, row) for row in reader)
+        return parse_rows(path, rows, spec, bar, "wxyz", on_error)
+
+
+FORMATS = {"csv": read_pose_csv, "tum": read_tum, "euroc": read_euroc}
+
+
+def detect_format(path) -> str:
+    """'csv', 'tum' or 'euroc', from the file's first meaningful line; CsvError when none fits."""
+    try:
+        with open(path) as fh:
+            first = ""
+            for line in fh:
+                if line.strip():
+                    first = line.strip()
+                    if not (first.startswith("#") and not first.lower().startswith("#timestamp")):
+                        break
+    except OSError as exc:
+        raise CsvError(path, exc.strerror or str(exc)) from None
+    except UnicodeDecodeError:
+        first = ""
+    if not first:
+        raise CsvError(path, "file is empty; expected a posedot CSV, a TUM trajectory or an EuRoC CSV")
+    head = [h.strip() for h in first.split(",")]
+    if first.lower().startswith("#timestamp") or "p_RS_R_x" in first:
+        return "euroc"
+    if ("t" in head or "t_ns" in head) and "px" in head:
+        return "csv"
+    fields = first.split()
+    if len(fields) == 8 and all(is_float(f) for f in fields):
+        return "tum"
+    raise CsvError(
+        path,
+        "cannot tell the format: expected a posedot CSV (header t or t_ns, px, py, pz, qw, qx, qy, qz), "
+        "a TUM trajectory (t tx ty tz qx qy qz qw per line) or an EuRoC CSV (#timestamp [ns], p_RS_R_x [m], ...); "
+        "say which with --format",
+        line=1,
+    )
