@@ -42,3 +42,21 @@ def noisy(tr: dict, sigma_p: float, sigma_deg: float, seed: int = 0, flip: float
     q = quat.multiply(tr["q"], quat.from_rotvec(np.deg2rad(sigma_deg) * rng.standard_normal((n, 3))))
     q = q * np.where(rng.random(n) < flip, -1.0, 1.0)[:, None]
     return p, q
+
+
+def pack_states(body: str, est, imu=None) -> list[bytes]:
+    """Every row of Estimates of one body as msgpack state messages (the reference the fast packers are held to)."""
+    from posedot_service import wire
+
+    return wire.pack_states_many(est, [wire.body_entry(body)] * len(est), imu)
+
+
+def pack_frame_state(t, mode: str, names: list[bytes], states: list[bytes]) -> bytes:
+    """{"t" or "t_ns": t, "mode": mode, "bodies": {name: state message}} in msgpack, assembled piece by piece.
+
+    names[k] is wire.name_bytes() of the body whose message is states[k]; the service
+    assembles the same bytes with fastwire.pack_messages.
+    """
+    from posedot_service import wire
+
+    return wire.frame_head(t, mode, len(states)) + b"".join(name + state for name, state in zip(names, states))

@@ -13,6 +13,8 @@ from posedot.errors import InvalidPose
 from posedot.synthetic import truth
 from posedot_service import fastwire, wire
 
+from helpers import pack_frame_state
+
 number = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=32),  # exact in float32 too: packed either way
     st.integers(min_value=-(2**63), max_value=2**64 - 1),
@@ -113,7 +115,7 @@ def test_packed_state_messages_equal_the_reference_dicts(ns, with_imu):
     assert repr(got) == repr(ref)  # repr: NaN equals NaN, and float64 survives exactly
     imu5 = None if imu is None else type(imu)(imu.accel[5:6], imu.gyro[5:6])
     states5 = wire.pack_states_many(est.take(slice(5, 6)), [wire.body_entry("body-1")], imu5)
-    frame = msgpack.unpackb(wire.pack_frame_state(est.t[5].item(), est.mode, [wire.name_bytes("body-1")], states5))
+    frame = msgpack.unpackb(pack_frame_state(est.t[5].item(), est.mode, [wire.name_bytes("body-1")], states5))
     assert repr(frame["bodies"]["body-1"]) == repr(ref[5]) and frame[("t_ns" if ns else "t")] == est.t[5].item()
 
 

@@ -11,6 +11,8 @@ from posedot.errors import InvalidPose
 from posedot.synthetic import jittered_times, truth
 from posedot_service import wire
 
+from helpers import pack_states
+
 
 def _same(a, b):
     if isinstance(a, float) and isinstance(b, float):
@@ -32,7 +34,7 @@ def test_pack_states_decodes_to_the_plain_state_messages(ns, with_imu, body):
     est = posedot.estimate(tt, tr["p"], tr["q"], window=0.05, mode="causal")
     assert not est.valid.all()  # NaN rows are part of the check
     imu = posedot.VirtualImu((0.1, 0.0, 0.0)).measure(est) if with_imu else None
-    packed = [msgpack.unpackb(b) for b in wire.pack_states(body, est, imu)]
+    packed = [msgpack.unpackb(b) for b in pack_states(body, est, imu)]
     plain = wire.state_dicts(body, est, imu)
     assert len(packed) == len(plain) == 40
     for a, b in zip(packed, plain):

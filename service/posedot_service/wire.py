@@ -313,11 +313,6 @@ def pack_states_many(est, tails: list[bytes], imu=None) -> list[bytes]:
     return [data[k * size : (k + 1) * size] + tails[k] for k in range(m)]
 
 
-def pack_states(body: str, est, imu=None) -> list[bytes]:
-    """Every row of Estimates of one body as msgpack state messages."""
-    return pack_states_many(est, [body_entry(body)] * len(est), imu)
-
-
 def name_bytes(name: str) -> bytes:
     """A body name as a msgpack str: a frame state message's key for that body."""
     return _str(name)
@@ -331,16 +326,3 @@ def frame_head(t, mode: str, count: int) -> bytes:
         head = _key("t") + struct.pack(">Bd", 0xCB, float(t))
     size = bytes([0x80 | count]) if count < 16 else b"\xde" + count.to_bytes(2, "big") if count < 65536 else b"\xdf" + count.to_bytes(4, "big")
     return b"\x83" + head + _key("mode") + _str(mode) + _key("bodies") + size
-
-
-def pack_frame_state(t, mode: str, names: list[bytes], states: list[bytes]) -> bytes:
-    """{"t" or "t_ns": t, "mode": mode, "bodies": {name: state message}} in msgpack.
-
-    names[k] is name_bytes() of the body whose pack_states_many() message is
-    states[k]. (The service assembles the same bytes with fastwire.pack_messages.)
-    """
-    parts = [frame_head(t, mode, len(states))]
-    for name, state in zip(names, states):
-        parts.append(name)
-        parts.append(state)
-    return b"".join(parts)
