@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 BROAD  ?= ../shared/data/broad
 
-.PHONY: install run offline test bench stream-hour clean
+.PHONY: install run offline test bench stream-hour mutate clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,18 @@ bench: install
 # Streaming == batch for one hour at 1 kHz on Unix-epoch timestamps (takes minutes).
 stream-hour: install
 	$(BIN)/python scripts/stream_hour.py
+
+# Mutation testing of the core and the wire decoders with cosmic-ray (mutate.toml): a seeded
+# sample of MUTATE_SAMPLE mutants per module (0: all, ~1300, hours), each run against that
+# module's focused tests. Report in out/mutate/report.txt. e.g. make mutate MUTATE_MODULES=timebase,batch
+MUTATE_MODULES ?= regression,timebase,windows,multistream,batch,quaternion,validation,streaming,wire,fastwire
+MUTATE_SAMPLE  ?= 12
+$(VENV)/.mutate-installed: $(VENV)/.installed
+	$(BIN)/python -m pip install --quiet -e '.[test,mutate]'
+	touch $@
+
+mutate: $(VENV)/.mutate-installed
+	$(BIN)/python scripts/mutate.py run --modules $(MUTATE_MODULES) --sample $(MUTATE_SAMPLE)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
