@@ -152,3 +152,9 @@ def test_sample_window_settings_are_checked(kw, message):
         posedot.estimate(t, p, q, **kw)
     with pytest.raises(ValueError, match=message):
         posedot.StreamingEstimator(**kw)
+
+
+def test_a_sample_window_may_require_all_its_samples():
+    t, p, q, _ = grid(100, 0.0, False, seconds=1.0)
+    est = posedot.estimate(t, p, q, window_samples=5, min_samples=5)
+    assert est.valid[2:-2].all() and not est.valid[:2].any() and not est.valid[-2:].any()

@@ -1,5 +1,6 @@
 """Wire codecs: the batch msgpack encoder against the plain one, and the pose decoders."""
 
+import json
 import math
 
 import msgpack
@@ -69,3 +70,24 @@ def test_decoders_name_the_field_at_fault():
     assert t == 3.0 and entries[1] == ("b", None, None, False)
     with pytest.raises(InvalidPose, match="frame body a: q must be a list of 4"):
         wire.decode_frame({"t": 3.0, "bodies": {"a": {"p": [0, 0, 0], "q": [1, 0, 0]}}})
+
+
+@pytest.mark.parametrize("count", [0, 1, 15, 16, 17, 65535, 65536])
+def test_frame_head_sizes_match_msgpack(count):
+    """The bodies map's header at msgpack's size boundaries (fixmap < 16, map16 < 65536, map32)."""
+    names = [wire.name_bytes(f"b{k}") for k in range(count)]
+    states = [msgpack.packb(k) for k in range(count)]
+    got = msgpack.unpackb(wire.frame_head(1.5, "causal", count) + b"".join(n + s for n, s in zip(names, states)))
+    assert got == {"t": 1.5, "mode": "causal", "bodies": {f"b{k}": k for k in range(count)}}
+    assert msgpack.unpackb(wire.frame_head(7, "causal", count) + b"".join(n + s for n, s in zip(names, states)))["t_ns"] == 7
+
+
+def test_a_sample_window_state_says_so_in_both_encodings():
+    t = np.arange(40) / 100.0
+    est = posedot.estimate(t, np.zeros((40, 3)), np.tile([1.0, 0, 0, 0], (40, 1)), window_samples=7)
+    as_json = wire.state_dicts("b", est, json_safe=True)
+    assert all(m["window"] is None for m in as_json)
+    json.dumps(as_json, allow_nan=False)  # strict JSON: no NaN anywhere
+    as_msgpack = wire.state_dicts("b", est)
+    assert all(math.isnan(m["window"]) for m in as_msgpack)
+    assert all(math.isnan(msgpack.unpackb(b)["window"]) for b in pack_states("b", est))
