@@ -51,8 +51,12 @@ $(VENV)/.mutate-installed: $(VENV)/.installed
 	$(BIN)/python -m pip install --quiet -e '.[test,mutate]'
 	touch $@
 
+# cosmic-ray edits the module files in place: it runs in a worktree of HEAD (out/mutate-tree), never in yours
 mutate: $(VENV)/.mutate-installed
-	$(BIN)/python scripts/mutate.py run --modules $(MUTATE_MODULES) --sample $(MUTATE_SAMPLE)
+	rm -rf out/mutate-tree; git worktree prune; mkdir -p out
+	git worktree add --detach out/mutate-tree HEAD
+	$(abspath $(BIN))/python out/mutate-tree/scripts/mutate.py run --modules $(MUTATE_MODULES) --sample $(MUTATE_SAMPLE)
+	@echo "report: out/mutate-tree/out/mutate/report.txt"
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

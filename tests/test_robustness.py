@@ -110,3 +110,40 @@ def test_input_arrays_are_not_modified():
     np.testing.assert_array_equal(t, copies[0])
     np.testing.assert_array_equal(p, copies[1])
     np.testing.assert_array_equal(q, flipped)
+
+
+@pytest.mark.parametrize(
+    "bad,reason",
+    [
+        (np.inf, "nonfinite_time"),
+        (-np.inf, "nonfinite_time"),
+        (np.nan, "nonfinite_time"),
+        (2**62 + 1, "time_out_of_range"),
+        (-(2**62) - 1, "time_out_of_range"),
+        (-(2**63), "time_out_of_range"),
+        (2**63 - 1, "time_out_of_range"),
+    ],
+)
+def test_times_that_are_not_finite_or_near_int64s_ends_are_refused(bad, reason):
+    """In batch (InvalidPose naming the sample) and in streaming (a rejection, the estimator unchanged)."""
+    ns = isinstance(bad, int)
+    good = np.arange(10, dtype=np.int64) * 10_000_000 if ns else np.arange(10) / 100.0
+    # the bad time where the times still increase: first if it is below them, else last
+    t = np.array([bad, *good] if ns and bad < 0 else [*good, bad], dtype=good.dtype)
+    p, q = np.zeros((len(t), 3)), np.tile([1.0, 0, 0, 0], (len(t), 1))
+    with pytest.raises(InvalidPose) as err:
+        posedot.estimate(t, p, q)
+    assert err.value.reason == reason
+    s = posedot.StreamingEstimator(mode="causal")
+    up = s.push_many(good, p[:10], q[:10])
+    assert not up.rejected
+    up = s.push(bad, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
+    assert [r.reason for r in up.rejected] == [reason] and len(up.estimates) == 0
+    up = s.push(good[-1] + (1 if ns else 0.01), [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
+    assert not up.rejected and len(up.estimates) == 1
+
+
+def test_times_at_the_limits_are_accepted():
+    t = np.array([-(2**62), -(2**62) + 10_000_000, 2**62 - 10_000_000, 2**62], dtype=np.int64)
+    est = posedot.estimate(t, np.zeros((4, 3)), np.tile([1.0, 0, 0, 0], (4, 1)), max_gap=1.0)
+    assert est.t.tolist() == t.tolist()

@@ -17,7 +17,7 @@ from numba import njit
 from .batch import Estimates
 from .regression import N_FEATURES, N_OUT, add_features, direct_sums, is_narrow, prefix_sums, solve_windows, solve_windows_parallel
 from .timebase import beyond, span
-from .validation import QUAT_NORM_TOLERANCE, check_quat_order, problem_message, to_wxyz
+from .validation import QUAT_NORM_TOLERANCE, TIME_LIMIT, check_quat_order, problem_message, time_range_message, to_wxyz
 from .windows import Window
 
 # per-slot integer state
@@ -25,8 +25,9 @@ _START, _END, _NEXT, _LO, _HAS_ANCHOR, _HAS_LAST, _USED, _SINCE_ANCHOR = range(8
 _N_STATE = 8
 
 #: rejection codes of push(): index into REASONS
-REASONS = ("", "nonfinite_time", "non_increasing_time", "nonfinite_position", "nonfinite_quaternion", "zero_quaternion", "non_unit_quaternion")
-_OK, _NONFINITE_T, _NOT_INCREASING, _NONFINITE_P, _NONFINITE_Q, _ZERO_Q, _FAR_Q = range(7)
+REASONS = ("", "nonfinite_time", "non_increasing_time", "nonfinite_position", "nonfinite_quaternion", "zero_quaternion",
+           "non_unit_quaternion", "time_out_of_range")
+_OK, _NONFINITE_T, _NOT_INCREASING, _NONFINITE_P, _NONFINITE_Q, _ZERO_Q, _FAR_Q, _TIME_RANGE = range(8)
 
 
 def rejection(code: int, t, p, q_wxyz) -> tuple[str, str]:
@@ -36,6 +37,8 @@ def rejection(code: int, t, p, q_wxyz) -> tuple[str, str]:
         return reason, f"timestamp {t} does not increase on the previous pose"
     if reason == "nonfinite_time":
         return reason, f"timestamp {t} is not finite"
+    if reason == "time_out_of_range":
+        return reason, time_range_message(t)
     q = np.asarray(q_wxyz, dtype=float)
     return reason, problem_message(reason, p, q, float(np.sqrt(q @ q)))
 PARALLEL_ROWS = 1024  # estimates in one push from which the window solves run on all threads
@@ -123,8 +126,11 @@ def _push(slots, t, p, q, valid, first, keys, x, pre, st, anchor_key, anchor_x, 
             codes[s] = _OK
             continue
         # the checks of StreamingEstimator, in its order
-        if key != key:
+        if key - key != 0:  # NaN or inf (never for int ns)
             codes[s] = _NONFINITE_T
+            continue
+        if not -TIME_LIMIT <= key <= TIME_LIMIT:
+            codes[s] = _TIME_RANGE
             continue
         if st[b, _HAS_LAST] and not key > last_key[b]:
             codes[s] = _NOT_INCREASING

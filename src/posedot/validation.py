@@ -13,6 +13,15 @@ QUAT_NORM_TOLERANCE = 0.01
 QUAT_ORDERS = ("wxyz", "xyzw")
 
 
+#: |t| at most 2^62 in the keys' units (±146 years about the epoch in int ns): differences of two
+#: times and the local frames then never overflow int64. Float seconds that large are refused too.
+TIME_LIMIT = 2**62
+
+
+def time_range_message(t) -> str:
+    return f"timestamp {t} is outside ±2^62 (int ns: ±146 years about the epoch), where time differences could overflow"
+
+
 def check_quat_order(quat_order: str) -> None:
     if quat_order not in QUAT_ORDERS:
         raise ValueError(f"quat_order must be 'wxyz' or 'xyzw', not {quat_order!r}")
@@ -67,6 +76,10 @@ def check_arrays(t, p, q, quat_order: str = "wxyz", present=None):
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise InvalidPose("nonfinite_time", f"timestamp {keys[i]} is not finite", index=i, t=t[i].item())
+    bad = np.flatnonzero((keys < -TIME_LIMIT) | (keys > TIME_LIMIT))
+    if len(bad):
+        i = int(bad[0])
+        raise InvalidPose("time_out_of_range", time_range_message(t[i].item()), index=i, t=t[i].item())
     if n > 1:
         bad = np.flatnonzero(np.diff(keys) <= 0)
         if len(bad):
@@ -95,6 +108,8 @@ def _all_good(keys, p, q, present, tol, unit_q):
     n = len(keys)
     for i in range(n):
         if i > 0 and not keys[i] > keys[i - 1]:  # also catches NaN
+            return False
+        if keys[i] - keys[i] != 0 or not -TIME_LIMIT <= keys[i] <= TIME_LIMIT:  # inf (float), or near int64's ends
             return False
         if not present[i]:
             unit_q[i, 0] = 1.0
