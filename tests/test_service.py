@@ -30,10 +30,9 @@ def lab(tmp_path):
         env = {f"POSEDOT_{k.upper()}": v for k, v in (env or {}).items()}
         port = free_port()
         settings = load_settings(env={"POSEDOT_INSTANCE": f"test{port}", **env})
-        conf = config(listen=endpoint(port))
-        conf.insert_json5("timestamping/enabled", "true")  # as `posedot serve` opens it: samples stamped on receipt
-        srv_session = zenoh.open(conf)
+        srv_session = zenoh.open(config(listen=endpoint(port), service=True))  # as `posedot serve` opens it
         service = Service(settings, srv_session, stamped_by_zenoh=True)
+        service.test_endpoint = endpoint(port)  # for the tests' other sessions
         service.start()
         client = zenoh.open(config(connect=endpoint(port)))
         settle(client)

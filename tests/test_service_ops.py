@@ -139,7 +139,7 @@ def test_two_instances_behind_a_router_split_bodies_and_answer_one_wildcard_quer
     try:
         for name, bodies in (("left", '["a1", "a2"]'), ("right", '["b1"]')):
             s = load_settings(env={"POSEDOT_INSTANCE": name, "POSEDOT_INPUT__BODIES": bodies, "POSEDOT_ESTIMATOR__MODES": '["causal"]'})
-            z = zenoh.open(config(connect=endpoint(rport), mode="client"))
+            z = zenoh.open(config(connect=endpoint(rport), mode="client", service=True))
             svc = Service(s, z)
             svc.start()
             sessions.append(z)

@@ -29,7 +29,7 @@ def cli(*args, timeout=300):
 def live():
     port = free_port()
     env = {"POSEDOT_INSTANCE": f"tools{port}", "POSEDOT_IMU__BROAD__LEVER_ARM": "[0, 0, 0]", "POSEDOT_HISTORY__QUERY_CAP": "100000"}
-    server = zenoh.open(config(listen=endpoint(port)))
+    server = zenoh.open(config(listen=endpoint(port), service=True))
     service = Service(load_settings(env=env), server)
     service.start()
     client = zenoh.open(config(connect=endpoint(port)))

@@ -9,7 +9,7 @@ import time
 import zenoh
 
 from posedot_service import wire
-from posedot_service.zconfig import zenoh_config
+from posedot_service.zconfig import SERVICE_TX_BATCHES, zenoh_config
 
 
 def free_port() -> int:
@@ -18,8 +18,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def config(listen=None, connect=None, mode: str = "peer") -> zenoh.Config:
-    return zenoh_config(mode=mode, listen=[listen] if listen else [], connect=[connect] if connect else [])
+def config(listen=None, connect=None, mode: str = "peer", service: bool = False) -> zenoh.Config:
+    """A test session; service=True: as `posedot serve` opens its own (timestamping, deeper transmit queue)."""
+    return zenoh_config(mode=mode, listen=[listen] if listen else [], connect=[connect] if connect else [],
+                        timestamping=service, tx_batches=SERVICE_TX_BATCHES if service else None)
 
 
 def endpoint(port: int) -> str:

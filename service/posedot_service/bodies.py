@@ -37,6 +37,7 @@ class FrameLayout:
     counted: np.ndarray  # slots of every tracked body in the frame (received)
     ignored: int  # bodies outside the allow-list
     refused: int  # new bodies past max_bodies
+    invalid: int  # names that cannot be a key chunk
     mismatched: list  # tracks whose time type is not the frame's
 
 
@@ -55,6 +56,23 @@ class SlotBytes:
         self.tail_at[slot] = (start + len(name), len(tail))
 
 
+_NOT_IN_NAMES = frozenset("*$?#/")
+
+
+def name_problem(name, max_length: int) -> str | None:
+    """Why a body name cannot be one key chunk of posedot's keys (None: it can)."""
+    if not isinstance(name, str) or not name:
+        return "is empty" if name == "" else f"is not a string ({type(name).__name__})"
+    if len(name) > max_length:
+        return f"is {len(name)} characters long, over the limit of {max_length}"
+    bad = _NOT_IN_NAMES.intersection(name)
+    if bad:
+        return f"holds {' '.join(sorted(bad))}, which key expressions reserve"
+    if not name.isprintable():
+        return "holds a control character"
+    return None
+
+
 class Bodies:
     """Every body's track and per-slot statistics, in arrays: a frame updates all its bodies at once.
 
@@ -64,6 +82,7 @@ class Bodies:
     """
 
     def __init__(self, settings, counters, log, on_new):
+        # tracks are only ever added (a slot is its index), and read by other threads under the service's lock
         self.settings = settings
         self.counters = counters
         self._log = log
@@ -96,6 +115,11 @@ class Bodies:
         track = self.tracks.get(body)
         if track is not None:
             return track
+        problem = name_problem(body, self.settings.input.max_name_length)
+        if problem is not None:
+            self.counters["invalid_body_name"] += count
+            self._log.warning("bodies", "invalid_body_name", f"body name {body!r} refused: it {problem}")
+            return None
         if self.allow and body not in self.allow:
             self.counters["ignored_body_samples"] += count
             return None
@@ -143,11 +167,13 @@ class Bodies:
         if len(self._frame_layouts) >= 256:  # varying body lists: do not grow
             self._frame_layouts.clear()
         slots, keep, counted, mismatched = [], [], [], []
-        ignored = refused = 0
+        ignored = refused = invalid = 0
         for i, name in enumerate(names):
             track = self.track(name, count=False)  # the caller counts every frame's, this one's too
             if track is None:
-                if self.allow and name not in self.allow:
+                if name_problem(name, self.settings.input.max_name_length) is not None:
+                    invalid += 1
+                elif self.allow and name not in self.allow:
                     ignored += 1
                 else:
                     refused += 1
@@ -163,7 +189,7 @@ class Bodies:
                 keep.append(i)
         layout = FrameLayout(
             np.array(slots, np.int64), None if len(keep) == len(names) else np.array(keep, np.int64),
-            np.array(counted, np.int64), ignored, refused, mismatched,
+            np.array(counted, np.int64), ignored, refused, invalid, mismatched,
         )
         self._frame_layouts[(names_key, ns)] = layout
         return layout

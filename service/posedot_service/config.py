@@ -33,6 +33,8 @@ class InputSettings(_Section):
     frame_key: str | None = "mocap/frame"
     quat_order: Literal["wxyz", "xyzw"] = "wxyz"
     bodies: list[str] = []  # allow-list; empty: every body
+    max_name_length: int = Field(default=128, ge=1, le=1024)  # longer body names are refused
+    max_payload: PositiveInt = 1 << 20  # bytes; a larger sample is refused before decoding
 
     @field_validator("key")
     @classmethod
@@ -98,9 +100,10 @@ class ImuSettings(_Section):
 
 class OutputSettings(_Section):
     prefix: str = "posedot"
-    # a full transmit queue: "block" waits (nothing is lost; a slow link slows the service and
-    # its input queue fills, counted), "drop" drops estimates silently, as zenoh does by default
-    congestion_control: Literal["block", "drop"] = "block"
+    # a full transmit queue (a slow subscriber's link): "drop" drops that link's live states, which
+    # the history still holds, so no subscriber can stall estimation; "block" waits, and a slow
+    # link then slows the whole service and its input queue fills (counted)
+    congestion_control: Literal["block", "drop"] = "drop"
     # estimates of poses that came in frames, one message per frame time; "" disables
     frame_key: str = "{prefix}/frame"
 
@@ -124,11 +127,21 @@ class HistorySettings(_Section):
     max_samples: PositiveInt = 100_000  # and at most this many per body
     max_bodies: PositiveInt = 64
     query_cap: PositiveInt = 10_000  # replies one query may return
+    max_reestimate_window: PositiveFloat = 10.0  # seconds: the largest window a query may re-estimate with
+    max_reestimate_span: PositiveFloat = 600.0  # seconds of poses one re-estimate query may cover
 
 
 class QueueSettings(_Section):
-    size: PositiveInt = 100_000
+    size: PositiveInt = 100_000  # samples waiting for the worker
+    max_bytes: PositiveInt = 64 << 20  # and their payloads' bytes
     policy: Literal["drop", "block"] = "drop"
+
+
+class WatchdogSettings(_Section):
+    # a thread that died, or made no progress this long while it had work, makes the service
+    # unhealthy: @status says so, the liveliness token goes, and `posedot serve` exits non-zero
+    stall_timeout: PositiveFloat = 5.0
+    log_lines_per_s: PositiveFloat = 20.0  # warnings past this rate are counted and summarised
 
 
 class Settings(_Section):
@@ -141,6 +154,7 @@ class Settings(_Section):
     output: OutputSettings = OutputSettings()
     history: HistorySettings = HistorySettings()
     queue: QueueSettings = QueueSettings()
+    watchdog: WatchdogSettings = WatchdogSettings()
     imu: dict[str, ImuSettings] = {}  # body name (or "*") -> virtual IMU
 
     @field_validator("instance")

@@ -8,15 +8,19 @@ else is decoded one by one with the generic codecs, which name what is wrong.
 
 from __future__ import annotations
 
+import logging
+import math
+
 import numpy as np
 
 from posedot.errors import InvalidPose
-from posedot.validation import to_wxyz
+from posedot.validation import QUAT_NORM_TOLERANCE, TIME_LIMIT, to_wxyz
 
 from . import fastwire, ros2, wire
 from .bodies import Bodies
 from .ingest import Columns
 
+log = logging.getLogger("posedot.service")
 POSE, FRAME, ROS2_POSE = 0, 1, 2  # input kinds
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
@@ -97,47 +101,81 @@ class Decoder:
         cols = {False: Columns(), True: Columns()}  # rows decoded one by one, not yet in chunks
         row_of = dict(zip(plain, range(len(plain))))
         ok = parsed[0] if parsed is not None else None
-        for k, (kind, key, payload, encoding, queued_at) in enumerate(items):
-            if kind == FRAME and not wire.is_json(encoding):
-                fast = fastwire.parse_frame(payload)
-                if fast is not None and self._fast_frame(fast, queued_at, chunks, cols):
+        for k, item in enumerate(items):
+            kind, key, payload, encoding, queued_at = item
+            try:
+                if kind == FRAME and not wire.is_json(encoding):
+                    fast = fastwire.parse_frame(payload)
+                    if fast is not None and self._fast_frame(fast, queued_at, chunks, cols):
+                        continue
+                elif kind == POSE and (j := row_of.get(k)) is not None and ok[j]:
+                    self._parsed_pose(key, parsed, j, queued_at, cols)
                     continue
-            elif kind == POSE and (j := row_of.get(k)) is not None and ok[j]:
-                self._parsed_pose(key, parsed, j, queued_at, cols)
-                continue
-            self._generic(kind, key, payload, encoding, queued_at, cols)
+                self._generic(kind, key, payload, encoding, queued_at, cols)
+            except Exception as exc:  # noqa: BLE001 - one sample's fault costs that sample, never the worker
+                self._internal_error(kind, key, exc)
         for ns in (False, True):
             cols[ns].move_to(chunks[ns], ns)
+
+    def _internal_error(self, kind, key: str, exc: Exception) -> None:
+        track = self.bodies.tracks.get(self._body_of(kind, key)) if kind != FRAME else None
+        if track is not None:  # counted once: on its body if it has one, else in the service's counters
+            self.bodies.received[track.slot] += 1
+            track.rejected["internal_error"] += 1
+        else:
+            self.counters["internal_error"] += 1
+        self._log.warning(key, "internal_error", f"sample refused, {type(exc).__name__} while decoding it: {exc}")
+        log.debug("decoding %s failed", key, exc_info=True)
+
+    def _body_of(self, kind, key: str) -> str:
+        return key.split("/")[self._body_chunk if kind == POSE else self._ros_body_chunk]
+
+    def _new_body_refused(self, name, t, p, q, valid) -> bool:
+        """A body is made only by a sample that would be accepted: garbage must not take a slot."""
+        if name in self.bodies.tracks or not valid:
+            return False
+        problem = first_pose_problem(t, p, q)
+        if problem is None:
+            return False
+        self.counters["new_body_refused"] += 1
+        self._log.warning(str(name), "new_body_refused", f"no body made for {name!r}: its first pose {problem}")
+        return True
 
     def _parsed_pose(self, key, parsed, j, queued_at, cols) -> None:
         _, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed
         bodies = self.bodies
-        track = bodies.track(key.split("/")[self._body_chunk])
+        name = key.split("/")[self._body_chunk]
+        ns = bool(p_ns[j])
+        t = int(p_ti[j]) if ns else float(p_tf[j])
+        if self._new_body_refused(name, t, p_P[j], p_Q[j], bool(p_valid[j])):
+            return
+        track = bodies.track(name)
         if track is None:
             return
         bodies.key_slot[key] = track.slot
         bodies.received[track.slot] += 1
         bodies.queued_at[track.slot] = queued_at
-        ns = bool(p_ns[j])
-        t = int(p_ti[j]) if ns else float(p_tf[j])
         if bodies.same_time_type(track, ns, t):
             valid = bool(p_valid[j])
             cols[ns].add(track.slot, t, p_P[j] if valid else _NO_P, p_Q[j] if valid else _NO_Q, valid)
 
     def _generic(self, kind, key, payload, encoding, queued_at, cols) -> None:
         bodies = self.bodies
-        body = key.split("/")[self._body_chunk if kind == POSE else self._ros_body_chunk] if kind != FRAME else None
+        body = self._body_of(kind, key) if kind != FRAME else None
         try:
             entries = self._entries(kind, body, payload, encoding)
         except InvalidPose as exc:
-            self.counters["malformed"] += 1
             self._log.warning(key, exc.reason, str(exc))
-            track = bodies.track(body) if body is not None else None
-            if track is not None:  # counted on the body
+            track = bodies.tracks.get(body) if body is not None else None  # a malformed sample makes no body
+            if track is not None:  # counted once: on its body if it has one, else in the service's counters
                 bodies.received[track.slot] += 1
                 track.rejected[exc.reason] += 1
+            else:
+                self.counters["malformed"] += 1
             return
         for name, t, p, qv, valid in entries:
+            if self._new_body_refused(name, t, p, qv, valid):
+                continue
             track = bodies.track(name)
             if track is None:
                 continue
@@ -176,6 +214,8 @@ class Decoder:
         c = self.counters
         if layout.ignored:
             c["ignored_body_samples"] += layout.ignored
+        if layout.invalid:
+            c["invalid_body_name"] += layout.invalid
         if layout.refused:
             c["rejected_body_samples"] += layout.refused
             self._log.warning("bodies", "max_bodies", f"frame bodies rejected: max_bodies={self.settings.history.max_bodies} reached")
@@ -193,3 +233,17 @@ class Decoder:
                 cols[other].move_to(chunks[other], other)
             chunks[ns].append((layout.slots, np.full(len(layout.slots), t, dtype=np.int64 if ns else np.float64), P, Q, valid))
         return True
+
+
+def first_pose_problem(t, p, q) -> str | None:
+    """What the estimator would refuse in a pose (None: nothing), checked before a new body is made for it."""
+    if isinstance(t, float) and not math.isfinite(t):
+        return f"has the time {t}"
+    if not -TIME_LIMIT <= t <= TIME_LIMIT:
+        return f"has the time {t}, outside ±2^62"
+    if p is None or q is None or not all(math.isfinite(float(v)) for v in (*p, *q)):
+        return "is not finite"
+    norm = math.sqrt(sum(float(v) * float(v) for v in q))
+    if not abs(norm - 1.0) <= QUAT_NORM_TOLERANCE:
+        return f"has a quaternion of norm {norm:.6g}"
+    return None

@@ -16,15 +16,19 @@ class InputQueue:
     threads: a callback thread would take the GIL for every sample, and the busy
     worker and it would hand it back and forth (up to the switch interval each
     time). The worker moves what the channels hold into this queue before each
-    cycle: past `size` waiting, "drop" drops the newest (counted) and "block"
-    leaves them in zenoh's channel. A channel holds max(size, 4096) samples, so
-    that a short stall of the worker does not push back with a small queue; when
-    it is full, zenoh stops reading from the transport, whatever the policy.
+    cycle: past `size` samples or `max_bytes` of payload waiting, "drop" drops
+    the newest (counted) and "block" leaves them in zenoh's channel. A sample
+    over `max_payload` bytes is dropped (counted) before anything reads it. A
+    channel holds max(size, 4096) samples, so that a short stall of the worker
+    does not push back with a small queue; when it is full, zenoh stops reading
+    from the transport, whatever the policy.
     """
 
-    def __init__(self, size: int, block: bool):
+    def __init__(self, size: int, block: bool, max_bytes: int = 64 << 20, max_payload: int = 1 << 20):
         self._items: deque = deque()
         self.size, self._block = size, block
+        self.max_bytes, self.max_payload = max_bytes, max_payload
+        self.bytes = 0  # payload bytes waiting
         self.channel_size = max(size, 4096)
         self._inputs: list = []  # (kind, zenoh handler, encoding or None: the sample's own)
         self._first = 0  # the channel to take from first, rotating
@@ -35,8 +39,8 @@ class InputQueue:
     def add_input(self, kind: int, handler, encoding: str | None = None) -> None:
         self._inputs.append((kind, handler, encoding))
 
-    def take(self, stamp_id) -> tuple[int, int]:
-        """Moves what zenoh's channels hold into the queue: (samples taken, dropped).
+    def take(self, stamp_id) -> tuple[int, int, int]:
+        """Moves what zenoh's channels hold into the queue: (samples taken, dropped as the queue was full, oversized).
 
         Each item is (kind, key, payload, encoding, arrival): arrival is the wall
         time this session stamped the sample with on receipt (timestamping on), else
@@ -45,8 +49,9 @@ class InputQueue:
         channel_size samples a call. A closed channel (its subscriber undeclared) is
         removed once empty.
         """
-        items, taken, dropped, new = self._items, 0, 0, []
+        items, taken, dropped, oversized, new, new_bytes = self._items, 0, 0, 0, [], 0
         inputs = self._inputs
+        max_payload, byte_room = self.max_payload, self.max_bytes - self.bytes
         self._first = (self._first + 1) % max(1, len(inputs))
         sources = 0
         wall = time.time
@@ -55,8 +60,8 @@ class InputQueue:
             before = len(new)
             recv, add = handler.try_recv, new.append
             while taken < self.channel_size:
-                room = self.size - len(items) - len(new)
-                if room <= 0 and self._block:
+                full = len(items) + len(new) >= self.size or new_bytes >= byte_room
+                if full and self._block:
                     break
                 try:
                     sample = recv()
@@ -66,17 +71,24 @@ class InputQueue:
                 if sample is None:
                     break
                 taken += 1
-                if room <= 0:
+                if full:
                     dropped += 1
                     continue
+                payload = sample.payload
+                size = len(payload)
+                if size > max_payload:
+                    oversized += 1
+                    continue
+                new_bytes += size
                 ts = sample.timestamp
                 arrival = ts.get_time_as_ntp64().as_secs_f64() if ts is not None and ts.get_id() == stamp_id else wall()
-                add((kind, str(sample.key_expr), sample.payload.to_bytes(), encoding or str(sample.encoding), arrival))
+                add((kind, str(sample.key_expr), payload.to_bytes(), encoding or str(sample.encoding), arrival))
             sources += len(new) > before
         if sources > 1:
             new.sort(key=lambda item: item[4])  # stable: a channel's own order is kept
         items.extend(new)
-        return taken, dropped
+        self.bytes += new_bytes
+        return taken, dropped, oversized
 
     def get_batch(self, max_bytes: int) -> list:
         """Items in arrival order, payloads up to about max_bytes."""
@@ -86,6 +98,7 @@ class InputQueue:
             item = items.popleft()
             out.append(item)
             size += len(item[2])
+        self.bytes -= size
         return out
 
 

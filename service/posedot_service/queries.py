@@ -80,36 +80,64 @@ class QueryOptions:
                 window = -1.0
             if not (window > 0 and math.isfinite(window)):
                 raise ValueError(f"window={get('window')!r} is not a positive number of seconds")
+            if window > settings.history.max_reestimate_window:
+                raise ValueError(f"window={window:g} is over the server's max_reestimate_window of {settings.history.max_reestimate_window:g} s")
         instant = parse_time(get("t")) if get("t") else None
         # with limit, the first N in time order are returned, so the cap cannot be exceeded
         return cls(time_range, limit, cap if not get("limit") else math.inf, mode, window, window_samples,
                    mode or settings.estimator.modes[0], instant)
 
 
-class Queries:
-    """Answers `<prefix>/<body>/{state,estimate,pose}` and `<prefix>/@status` on a thread of its own.
+class QueryLimit(ValueError):
+    """A query past one of the server's limits; the message names it."""
 
-    zenoh's query callback only enqueues (a bounded queue: past it, a reply_err says so).
+
+class Queries:
+    """Answers `<prefix>/<body>/{state,estimate,pose}` on a small pool of threads, and `<prefix>/@status` at once.
+
+    zenoh's query callback only enqueues (a bounded queue: past it, a reply_err says
+    so); @status is answered in the callback itself, so no query load delays it.
     """
 
-    def __init__(self, settings: Settings, bodies, store, lock, status):
+    def __init__(self, settings: Settings, bodies, store, lock, status, beat=lambda name: None):
         self.settings = settings
         self.prefix = settings.output.prefix
         self.bodies = bodies
         self.store = store
         self._lock = lock  # the service's: bodies and the store's chunks
-        self._status = status  # since -> the @status reply
-        self._queue: queue.Queue = queue.Queue(maxsize=1024)
+        self._status = status  # (since, lock_timeout) -> the @status reply
+        self._beat = beat
+        self._queue: queue.Queue = queue.Queue(maxsize=64)
+
+    def has_work(self) -> bool:
+        return not self._queue.empty()
 
     def on_query(self, query: zenoh.Query) -> None:
         try:
             self._queue.put_nowait(query)
         except queue.Full:
-            query.reply_err("posedot: too many queries in progress, try again")
+            query.reply_err("posedot: too many queries in progress (64 waiting), try again")
 
-    def run(self, running) -> None:
+    def on_status(self, query: zenoh.Query) -> None:
+        """@status, in zenoh's callback: within 100 ms even while the worker holds the lock (then marked busy)."""
+        try:
+            text = query.parameters.get("since")
+            try:
+                since = parse_time(text) if text else None
+                if since is not None and not math.isfinite(since):
+                    raise ValueError(f"{text!r} is not a finite time")
+            except ValueError as exc:
+                query.reply_err(f"posedot: {query.selector}: since: {exc}")
+                return
+            query.reply(str(query.key_expr), json.dumps(self._status(since, 0.05)), encoding=_JSON)
+        except Exception as exc:  # noqa: BLE001 - zenoh's thread must get its callback back
+            log.exception("@status failed")
+            query.reply_err(f"posedot: internal error answering @status: {exc}")
+
+    def run(self, running, name: str = "query") -> None:
         """Answers until running is cleared, then refuses what is left."""
         while running.is_set():
+            self._beat(name)
             try:
                 query = self._queue.get(timeout=0.05)
             except queue.Empty:
@@ -129,17 +157,6 @@ class Queries:
 
     def _reply(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
-        if key == f"{self.prefix}/@status":
-            text = query.parameters.get("since")
-            try:
-                since = parse_time(text) if text else None
-                if since is not None and not math.isfinite(since):
-                    raise ValueError(f"{text!r} is not a finite time")
-            except ValueError as exc:
-                query.reply_err(f"posedot: {query.selector}: since: {exc}")
-                return
-            query.reply(key, json.dumps(self._status(since)), encoding=_JSON)
-            return
         what = key.rsplit("/", 1)[-1]
         try:
             opts = QueryOptions.parse(query.parameters, self.settings)
@@ -147,9 +164,13 @@ class Queries:
             query.reply_err(f"posedot: {query.selector}: {exc}")
             return
         replies = []
-        for track, data in self._snapshots(query, what, opts):
-            if data is not None:
-                replies.extend(self._render(track, what, data, opts))
+        try:
+            for track, data in self._snapshots(query, what, opts):
+                if data is not None:
+                    replies.extend(self._render(track, what, data, opts))
+        except QueryLimit as exc:
+            query.reply_err(f"posedot: {query.selector}: {exc}")
+            return
         if len(replies) > opts.cap:
             query.reply_err(
                 f"posedot: {query.selector} matches {len(replies)} replies, over the server's cap of {opts.cap}; "
@@ -194,6 +215,10 @@ class Queries:
         present = rows[:, 7] > 0
         if present.sum() == 0:
             return []
+        span = float(key_to_s(keys[-1:])[0] - key_to_s(keys[:1])[0])
+        cap = self.settings.history.max_reestimate_span
+        if span > cap:
+            raise QueryLimit(f"the range holds {span:.1f} s of poses, over the server's max_reestimate_span of {cap:g} s; narrow _time")
         q = np.where(present[:, None], rows[:, 3:7], [1.0, 0, 0, 0])
         est = posedot.estimate(keys, np.nan_to_num(rows[:, :3]), q, window=opts.window, window_samples=opts.window_samples,
                                mode=opts.est_mode, valid=present, max_gap=self.settings.estimator.max_gap)

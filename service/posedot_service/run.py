@@ -12,7 +12,10 @@ import zenoh
 
 from .config import Settings, SettingsError, load_settings
 from .service import Service
+from .zconfig import SERVICE_TX_BATCHES
 from .zconfig import zenoh_config as build
+
+EXIT_UNHEALTHY = 3  # a thread died or stalled: restart me
 
 
 def zenoh_config(settings: Settings, zenoh_config_file=None, listen=None, connect=None) -> zenoh.Config:
@@ -20,7 +23,8 @@ def zenoh_config(settings: Settings, zenoh_config_file=None, listen=None, connec
     z = settings.zenoh
     if zenoh_config_file:
         return build(file=zenoh_config_file, listen=listen or (), connect=connect or ())
-    return build(mode=z.mode, listen=listen or z.listen, connect=connect or z.connect, multicast=z.multicast_scouting, timestamping=True)
+    return build(mode=z.mode, listen=listen or z.listen, connect=connect or z.connect, multicast=z.multicast_scouting,
+                 timestamping=True, tx_batches=SERVICE_TX_BATCHES)
 
 
 def _timestamping(conf: zenoh.Config) -> bool:
@@ -50,10 +54,16 @@ def serve(config_file=None, zenoh_config_file=None, listen=None, connect=None) -
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     service = Service(settings, session, stamped_by_zenoh=_timestamping(conf))
+    failure: list = []
+    service.on_failure = lambda reason: (failure.append(reason), stop.set())
     service.start()
     print(f"posedot serve: {settings.instance} running; SIGINT or SIGTERM stops", file=sys.stderr, flush=True)
     while not stop.wait(0.5):
         pass
+    if failure:  # a supervisor restarts it; draining a broken service could hang, so only the session is closed
+        print(f"posedot serve: unhealthy, exiting: {failure[0]}", file=sys.stderr, flush=True)
+        session.close()
+        return EXIT_UNHEALTHY
     service.stop()
     session.close()
     print("posedot serve: stopped", file=sys.stderr)

@@ -31,11 +31,13 @@ from .ros2_output import Ros2Output
 from .status import status_reply
 from .store import POSE_WIDTH, Store
 from .warmup import warm_up
+from .watchdog import Watchdog
 
 log = logging.getLogger("posedot.service")
 _FOLD_EVERY = 0.05  # seconds between history folds (on their own thread)
 _NAP_MIN, _NAP_BUSY, _NAP_SPARSE, _NAP_IDLE = 50e-6, 200e-6, 2e-3, 10e-3  # the worker's naps when it finds no input (s)
 _CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
+QUERY_THREADS = 2  # a long re-estimate leaves the other to answer
 
 
 class Service:
@@ -47,15 +49,17 @@ class Service:
         self.prefix = s.output.prefix
         self.lock = threading.Lock()  # bodies, engines and the store's chunks (the worker); taken before store.lock
         self.counters = defaultdict(int)  # dropped_queue, rejected_body_samples, malformed, ...
-        self._log = RateLimitedLog()
-        self.input = InputQueue(s.queue.size, s.queue.policy == "block")
+        self._log = RateLimitedLog(s.watchdog.log_lines_per_s)
+        self.input = InputQueue(s.queue.size, s.queue.policy == "block", s.queue.max_bytes, s.input.max_payload)
         self.bodies = Bodies(s, self.counters, self._log, self._new_body)
         self.decoder = Decoder(s, self.bodies, self.counters, self._log)
         self.engines = Engines(s.estimator)
         self.outputs = StateOutputs(s, session, self.bodies, stamp=not stamped_by_zenoh)
         self.ros: Ros2Output | None = None
         self.store = Store(s.history)
-        self.queries = Queries(s, self.bodies, self.store, self.lock, self.status)
+        self.watchdog = Watchdog(s.watchdog.stall_timeout, self._fail)
+        self.queries = Queries(s, self.bodies, self.store, self.lock, self.status, self.watchdog.beat)
+        self.on_failure = None  # called with the reason once the service is unhealthy (posedot serve exits then)
         self.latency: deque = deque(maxlen=100_000)  # seconds from a sample's arrival to the last put of the cycle that took it
         self.arrival: deque = deque(maxlen=100_000)  # each of those samples' arrival (wall time)
         self.started = time.time()
@@ -64,6 +68,7 @@ class Service:
         self._declared: list = []
         self._threads: list[threading.Thread] = []
         self._running = threading.Event()
+        self._token = None  # the liveliness token, withdrawn when unhealthy
 
     # -- lifecycle ------------------------------------------------------------
     def start(self) -> None:
@@ -72,22 +77,30 @@ class Service:
         if s.ros2.publish:
             self.ros = Ros2Output(s.ros2, z)
         self._running.set()
-        self._threads = [
-            threading.Thread(target=self._work, name="posedot-estimate", daemon=True),
-            threading.Thread(target=self.queries.run, args=(self._running,), name="posedot-query", daemon=True),
-            threading.Thread(target=self._folder, name="posedot-history", daemon=True),
+        supervised = [
+            ("worker", self._work, (), lambda: True),  # beats at least every nap (10 ms)
+            ("history", self._folder, (), lambda: True),
         ]
-        for th in self._threads:
+        supervised += [(f"query{k}", self.queries.run, (self._running, f"query{k}"), self.queries.has_work) for k in range(QUERY_THREADS)]
+        self._threads = []
+        for name, target, args, has_work in supervised:
+            th = threading.Thread(target=target, args=args, name=f"posedot-{name}", daemon=True)
+            self.watchdog.watch(name, th, has_work)
+            self._threads.append(th)
+        dog = threading.Thread(target=self.watchdog.run, args=(self._running,), name="posedot-watchdog", daemon=True)
+        for th in [*self._threads, dog]:
             th.start()
+        self._threads.append(dog)
         for kind, expr, encoding in self.decoder.inputs():
             sub = z.declare_subscriber(expr, zenoh.handlers.FifoChannel(self.input.channel_size))
             self.input.add_input(kind, sub.handler, encoding)
             self._subscribers.append(sub)
         for what in ("state", "estimate", "pose"):
             self._declared.append(z.declare_queryable(f"{self.prefix}/*/{what}", self.queries.on_query))
-        self._declared.append(z.declare_queryable(f"{self.prefix}/@status", self.queries.on_query))
+        # @status on a path of its own: answered in zenoh's callback, whatever the query threads do
+        self._declared.append(z.declare_queryable(f"{self.prefix}/@status", self.queries.on_status))
         self.outputs.declare_frames()
-        self._declared.append(z.liveliness().declare_token(f"{self.prefix}/@alive/{s.instance}"))
+        self._token = z.liveliness().declare_token(f"{self.prefix}/@alive/{s.instance}")
         if self.ros is not None:
             self._declared.append(self.ros.node_token())
         log.info("posedot %s: %s -> %s/<body>/state", s.instance, self.decoder.pose_expr, self.prefix)
@@ -106,14 +119,30 @@ class Service:
         self._fold_pending()
         for d in self._declared:
             d.undeclare()
+        self._withdraw_token()
         self.outputs.undeclare()
         for track in self.bodies.by_slot:
             Ros2Output.undeclare(track)
         self._declared.clear()
 
-    def status(self, since: float | None = None) -> dict:
+    def status(self, since: float | None = None, lock_timeout: float | None = None) -> dict:
         """The @status reply (see status.status_reply)."""
-        return status_reply(self, since)
+        return status_reply(self, since, lock_timeout)
+
+    @property
+    def health(self) -> str:
+        return "ok" if self.watchdog.failure is None else f"unhealthy: {self.watchdog.failure}"
+
+    def _fail(self, reason: str) -> None:
+        """Unhealthy: said in @status, the liveliness token withdrawn, the owner told (posedot serve exits)."""
+        self._withdraw_token()
+        if self.on_failure is not None:
+            self.on_failure(reason)
+
+    def _withdraw_token(self) -> None:
+        token, self._token = self._token, None
+        if token is not None:
+            token.undeclare()
 
     def _new_body(self, track: Track) -> None:
         self.outputs.add_body(track)
@@ -132,15 +161,19 @@ class Service:
         q = self.input
         stamp_id = self.session.new_timestamp().get_id()
         nap, last_input, period = _NAP_MIN, time.monotonic(), 1.0
+        beat = self.watchdog.beat
         while True:
+            beat("worker")
             stopping = not self._running.is_set()  # read before taking: stop() undeclares the subscribers first
-            taken, dropped = q.take(stamp_id)
+            taken, dropped, oversized = q.take(stamp_id)
             if dropped:
                 self.counters["dropped_queue"] += dropped
+            if oversized:
+                self.counters["oversized"] += oversized
             items = q.get_batch(_CYCLE_BYTES)  # bounded cycles: a backlog is worked off in steps
             if items:
                 with self.lock:  # status() reads the latency deques under it too
-                    done = self._cycle(items)
+                    done = self._safe_cycle(items)
                     arrivals = [item[4] for item in items]
                     self.latency.extend(done - a for a in arrivals)
                     self.arrival.extend(arrivals)
@@ -156,6 +189,18 @@ class Service:
             # naps of at most a tenth of the input's period (0.2 to 2 ms): a sparse stream costs few wake-ups
             idle = time.monotonic() - last_input
             nap = min(2 * nap, _NAP_IDLE if idle > 1.0 else min(max(0.1 * period, _NAP_BUSY), _NAP_SPARSE))
+
+    def _safe_cycle(self, items: list) -> float:
+        """A cycle whose failure costs its samples (counted), never the worker: decoding faults cost only
+        their own sample (decoder), so this catches what estimation or publishing could raise."""
+        try:
+            return self._cycle(items)
+        except Exception as exc:  # noqa: BLE001
+            self.counters["failed_cycles"] += 1
+            self.counters["lost_in_failed_cycles"] += len(items)
+            self._log.warning("worker", "failed_cycle", f"a cycle of {len(items)} samples failed, {type(exc).__name__}: {exc}")
+            log.debug("cycle failed", exc_info=True)
+            return time.time()
 
     def _cycle(self, items: list) -> float:
         """Decode a batch of input samples and estimate all of them, whatever their bodies.
@@ -226,6 +271,7 @@ class Service:
     def _folder(self) -> None:
         """Folds the worker's chunks into the histories, off the worker's thread."""
         while self._running.is_set():
+            self.watchdog.beat("history")
             time.sleep(_FOLD_EVERY)
             try:
                 self._fold_pending()

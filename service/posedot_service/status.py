@@ -32,19 +32,33 @@ def body_status(bodies, engines, last_t: dict) -> dict:
     return out
 
 
-def status_reply(service, since: float | None = None) -> dict:
-    """The processing latency of the last 100k samples, or of those that arrived since then (Unix s)."""
+def status_reply(service, since: float | None = None, lock_timeout: float | None = None) -> dict:
+    """The processing latency of the last 100k samples, or of those that arrived since then (Unix s).
+
+    With lock_timeout, a worker that holds the lock longer leaves the bodies out ("busy": true)
+    rather than delaying the reply.
+    """
     s = service.settings
-    last_t = service.store.last_keys()  # newest folded pose of each body
-    with service.lock:
-        bodies = body_status(service.bodies, service.engines, last_t)
-        lat, arrival = list(service.latency), list(service.arrival)  # copies: the worker waits for this lock
+    timeout = -1 if lock_timeout is None else lock_timeout
+    bodies, lat, arrival = {}, [], []
+    last_t = service.store.last_keys(timeout)  # newest folded pose of each body
+    busy = last_t is None
+    if not busy and service.lock.acquire(timeout=timeout):
+        try:
+            bodies = body_status(service.bodies, service.engines, last_t)
+            lat, arrival = list(service.latency), list(service.arrival)  # copies: the worker waits for this lock
+        finally:
+            service.lock.release()
+    else:
+        busy = True
     lat, arrival = np.array(lat), np.array(arrival)
     if since is not None:
         lat, arrival = lat[arrival >= since], arrival[arrival >= since]
     frame_pub = service.outputs.frame_pub
     return {
         "instance": s.instance,
+        "health": service.health,
+        "busy": busy,
         "uptime_s": round(time.time() - service.started, 3),
         "config": {
             "input": s.input.key,

@@ -77,11 +77,15 @@ class Store:
             table = tables[key] = Histories(width, s.duration, s.max_samples, ns=ns)
         table.append(slots, keys, rows)
 
-    def last_keys(self) -> dict:
-        """slot -> newest folded pose time."""
-        with self.lock:
+    def last_keys(self, timeout: float = -1) -> dict | None:
+        """slot -> newest folded pose time; None if the histories stayed locked for timeout seconds."""
+        if not self.lock.acquire(timeout=timeout):
+            return None
+        try:
             tables = list(self.poses.values())
             return {slot: t for table in tables for slot in range(table.slots) if (t := table.last_key(slot)) is not None}
+        finally:
+            self.lock.release()
 
     def snapshot(self, track, what: str, opts: QueryOptions, default_mode: str):
         """Copy what a query needs out of the histories (under lock): (kind, keys, rows, extra) or None."""

@@ -6,9 +6,14 @@ import json
 
 import zenoh
 
+#: Batches of data a link's transmit queue holds (zenoh's default: 2, about 128 KB), for the
+#: service's own session: a burst of states rides out a busy moment of the machine instead of
+#: being dropped under congestion_control "drop"; a persistently slow link still drops.
+SERVICE_TX_BATCHES = 16
+
 
 def zenoh_config(*, file=None, mode: str = "peer", listen=(), connect=(), multicast: bool = False,
-                 timestamping: bool = False) -> zenoh.Config:
+                 timestamping: bool = False, tx_batches: int | None = None) -> zenoh.Config:
     """zenoh's own JSON5 file as given, or a session of this mode; listen/connect, when given, replace the endpoints.
 
     Multicast scouting is off unless asked for: endpoints are explicit.
@@ -21,6 +26,8 @@ def zenoh_config(*, file=None, mode: str = "peer", listen=(), connect=(), multic
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
         if timestamping:  # zenoh stamps each sample on receipt and each put, not Python
             conf.insert_json5("timestamping/enabled", "true")
+        if tx_batches:
+            conf.insert_json5("transport/link/tx/queue/size/data", str(int(tx_batches)))
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if file and listen:

@@ -97,10 +97,18 @@ def direct_sums(keys, unit, x, lo, hi, i, inv_h, out):
         add_features((keys[j] - keys[i]) * unit * inv_h, y, 1.0, out)
 
 
+#: Narrow windows of at most this many samples are summed directly (O(samples) each). A wider
+#: one (a window far longer than the data: a huge query window) takes the prefix sums, whose
+#: anchor is then within the window anyway, so the re-estimate of n poses stays O(n).
+DIRECT_MAX = 64
+
+
 @njit(cache=True)
 def is_narrow(keys, unit, lo, hi, h, narrow_n):
     """A window spanning less than half the nominal one: h = window / 2 seconds, or fewer
-    than narrow_n samples for a sample window (narrow_n > 0)."""
+    than narrow_n samples for a sample window (narrow_n > 0); and of at most DIRECT_MAX samples."""
+    if hi - lo > DIRECT_MAX:
+        return False
     if narrow_n > 0:
         return hi - lo < narrow_n
     return (keys[hi - 1] - keys[lo]) * unit < h

@@ -1,0 +1,216 @@
+"""The service under hostile input, key floods, slow subscribers, costly queries and dying threads, on real sessions."""
+
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import zenoh
+from test_service import _check_against_batch, _poses, lab  # noqa: F401 - lab is a fixture
+
+from zenoh_helpers import Collector, config, endpoint, free_port, get, settle, wait_for
+
+MP = zenoh.Encoding("application/msgpack")
+JS = zenoh.Encoding.APPLICATION_JSON
+GOOD = {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}
+# Everything a refused sample can be counted as: once, on its body if it has one, else here.
+SERVICE_COUNTS = ("invalid_body_name", "malformed", "new_body_refused", "internal_error", "oversized", "dropped_queue",
+                  "rejected_body_samples", "ignored_body_samples", "lost_in_failed_cycles")
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+
+
+def counted(status: dict) -> int:
+    return sum(status["counters"].get(k, 0) for k in SERVICE_COUNTS) + sum(sum(b["rejected"].values()) for b in status["bodies"].values())
+
+
+def hostile(k: int, t_valid: float):
+    """The k-th hostile sample: (key, payload, encoding), each refused exactly once."""
+    kind = k % 10
+    if kind == 0:
+        name = ["", "$*", "x?y", "a//b", "*", "**", "a#b", "z" * 300][k // 10 % 8]
+        return "mocap/frame", msgpack.packb({"t": 1.0 + k, "bodies": {name: GOOD}}), MP
+    if kind == 1:
+        return "mocap/**/pose", msgpack.packb({"t": 1.0, **GOOD}), MP
+    if kind == 2:
+        return f"mocap/fz{k % 97}/pose", b'{"t_ns": 1' + b"0" * 30 + b', "p": [0, 0, 0], "q": [1, 0, 0, 0]}', JS
+    if kind == 3:
+        return f"mocap/fz{k % 89}/pose", b'{"t": 1' + b"0" * 400 + b', "p": [0, 0, 0], "q": [1, 0, 0, 0]}', JS
+    if kind == 4:
+        return f"mocap/fz{k % 83}/pose", b'{"t": 1e400, "p": [0, 0, 0], "q": [1, 0, 0, 0]}', JS
+    if kind == 5:
+        return f"mocap/fz{k % 79}/pose", msgpack.packb({"t_ns": -(2**63), **GOOD}), MP
+    if kind == 6:
+        return f"mocap/fz{k % 73}/pose", bytes((k * 7 + i) % 256 for i in range(24)), MP
+    if kind == 7:  # on the valid body's own key: counted on it
+        return "mocap/valid/pose", msgpack.packb({"t": t_valid, "p": [0, 0], "q": [1, 0, 0, 0]}), MP
+    if kind == 8:
+        return f"mocap/fz{k % 71}/pose", (b"[" * 3000 + b"]" * 3000) if k % 1000 == 8 else b'{"p": [0, 0, 0]}', JS
+    return "mocap/frame", msgpack.packb({"t": "noon", "bodies": {"f": GOOD}}), MP
+
+
+def test_fuzz_hostile_payloads_beside_a_valid_body(lab):  # noqa: F811
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]', "QUEUE__POLICY": "block"})
+    settle(client)
+    rss0 = rss_mb()
+    t, p, q = _poses(n=2000)
+    n_bad, sent_bad = 100_000, 0
+    block = zenoh.CongestionControl.BLOCK  # the flood must not be dropped at its source (put's default drops)
+    pub = client.declare_publisher("mocap/valid/pose", encoding=MP, congestion_control=block)
+    big = b"\x00" * ((1 << 20) + 1)
+    for i in range(len(t)):
+        pub.put(msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}))
+        for k in range(i * n_bad // len(t), (i + 1) * n_bad // len(t)):
+            key, payload, enc = hostile(k, float(t[i]))
+            client.put(key, payload, encoding=enc, congestion_control=block)
+            sent_bad += 1
+        if i % 100 == 50:
+            client.put("mocap/valid/pose", big, encoding=MP, congestion_control=block)  # over max_payload: refused unread
+            sent_bad += 1
+    wait_for(lambda: service.status()["bodies"].get("valid", {}).get("estimated") == len(t), timeout=120, what="every valid estimate")
+    wait_for(lambda: counted(service.status()) == sent_bad, timeout=60, what=f"{sent_bad} hostile samples counted")
+    # the history holds every estimate (live states may be dropped on a congested link, by design)
+    ok, err = get(client, "posedot/valid/state?_time=[..]")
+    assert not err
+    states = [m for _, m in ok]
+    status = service.status()
+    assert status["health"] == "ok" and all(th.is_alive() for th in service._threads)
+    assert set(status["bodies"]) == {"valid"}  # no hostile sample made a body
+    assert status["counters"]["oversized"] == 20 and status["counters"]["invalid_body_name"] == 20_000
+    _check_against_batch(states, t, p, q, 0.1, "causal")
+    growth = rss_mb() - rss0
+    assert growth < 300, f"RSS grew {growth:.0f} MB"  # measured ~60-120 MB (zenoh's buffers, the history)
+
+
+def test_a_flood_of_distinct_keys_bounds_bodies_log_and_memory(lab):  # noqa: F811
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]', "QUEUE__POLICY": "block"})
+    settle(client)
+    rss0, t0 = rss_mb(), time.monotonic()
+    for k in range(100_000):
+        client.put(f"mocap/key{k}/pose", msgpack.packb({"t": 1.0, **GOOD}), encoding=MP, congestion_control=zenoh.CongestionControl.BLOCK)
+    wait_for(lambda: service.status()["counters"].get("rejected_body_samples", 0) == 100_000 - 64, timeout=120, what="every key counted")
+    elapsed = time.monotonic() - t0
+    status = service.status()
+    assert len(status["bodies"]) == 64 and status["health"] == "ok"
+    rate = service.settings.watchdog.log_lines_per_s
+    assert service._log.written <= rate * (elapsed + 1) + 64, service._log.written  # + the 64 "new body" lines are INFO
+    assert rss_mb() - rss0 < 300
+
+
+BODIES = ("norm", *(f"other{k}" for k in range(29)))
+
+
+def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
+    """A subscriber taking 20 ms a sample on posedot/**, and re-estimates of huge windows, beside a normal subscriber."""
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]', "HISTORY__MAX_REESTIMATE_WINDOW": "5"})
+    slow_session, normal_session, query_session = (zenoh.open(config(connect=service.test_endpoint)) for _ in range(3))
+    stop = threading.Event()
+    slow_got = []
+    slow_sub = slow_session.declare_subscriber("posedot/**", zenoh.handlers.FifoChannel(16))
+
+    def slow():
+        while not stop.is_set():
+            sample = slow_sub.handler.try_recv()
+            if sample is None:
+                time.sleep(0.001)
+                continue
+            slow_got.append(1)
+            time.sleep(0.02)
+
+    replies = []
+
+    def heavy_queries():
+        while not stop.is_set():
+            ok, err = get(query_session, "posedot/*/estimate?window=5;limit=5000", timeout=30)
+            replies.append((len(ok), err[:1]))
+
+    normal = Collector(normal_session, "posedot/norm/state")
+    threads = [threading.Thread(target=slow, daemon=True), threading.Thread(target=heavy_queries, daemon=True)]
+    try:
+        settle(normal_session)
+        settle(slow_session)
+        for th in threads:
+            th.start()
+        t, p, q = _poses(n=2400, rate=300.0)  # 8 s of 30 bodies: ~40 MB of states, past what loopback buffers hold
+        status_times = []
+        start = time.monotonic()
+        for i in range(len(t)):
+            for b in BODIES:  # blocking puts: nothing lost at the source
+                client.put(f"mocap/{b}/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP,
+                           congestion_control=zenoh.CongestionControl.BLOCK)
+            if i % 150 == 0:
+                t_ask = time.monotonic()
+                (_, status), = get(client, "posedot/@status")[0]
+                status_times.append(time.monotonic() - t_ask)
+            while time.monotonic() - start < (i + 1) / 300.0:
+                time.sleep(0.0005)
+        total = len(BODIES) * len(t)
+        wait_for(lambda: sum(b["received"] for b in service.status()["bodies"].values()) == total, timeout=30, what="every pose received")
+        wait_for(lambda: len(normal.messages("norm")) >= 0.99 * len(t), timeout=30, what="the normal subscriber's estimates")
+        status = service.status()
+        assert status["counters"].get("dropped_queue", 0) == 0 and status["health"] == "ok"
+        assert max(status_times) < 1.0, status_times
+        assert sum(b["estimated"] for b in status["bodies"].values()) == total
+        assert replies and all(not err for _, err in replies), replies[:3]
+        assert len(slow_got) < len(BODIES) * len(t)  # the slow link was behind: it did not get everything in time
+    finally:
+        stop.set()
+        for th in threads:
+            th.join(timeout=40)
+        slow_sub.undeclare()  # its full channel would hold the session's close
+        for s in (slow_session, normal_session, query_session):
+            s.close()
+
+
+def test_a_thread_that_dies_makes_the_service_unhealthy(lab, monkeypatch):  # noqa: F811
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    settle(client)
+
+    def boom(*_):
+        raise RuntimeError("injected fault")
+
+    monkeypatch.setattr(service.input, "take", boom)  # the worker's loop itself raises: the thread dies
+    wait_for(lambda: service.health.startswith("unhealthy"), timeout=5, what="the watchdog")
+    (_, status), = get(client, "posedot/@status")[0]
+    assert status["health"] == "unhealthy: thread worker died"
+    wait_for(lambda: not [r for r in client.liveliness().get("posedot/@alive/*") if r.ok], what="the token withdrawn")
+
+
+def test_a_stalled_worker_leaves_status_answering_and_is_found(lab):  # noqa: F811
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]', "WATCHDOG__STALL_TIMEOUT": "1.0"})
+    settle(client)
+    with service.lock:  # the worker blocks on the lock with its first cycle: no progress with work waiting
+        client.put("mocap/s/pose", msgpack.packb({"t": 1.0, **GOOD}), encoding=MP)
+        t0 = time.monotonic()
+        (_, status), = get(client, "posedot/@status")[0]
+        assert time.monotonic() - t0 < 0.5 and status["busy"] is True
+        wait_for(lambda: service.health.startswith("unhealthy"), timeout=5, what="the stall found")
+    assert "made no progress" in service.health  # the worker, or the history folder: both wait for the lock
+
+
+def test_posedot_serve_exits_non_zero_when_a_thread_dies(tmp_path):
+    port = free_port()
+    script = (  # the worker's loop raises on its 200th pass (under a second): its thread dies
+        "import sys\n"
+        "from posedot_service import ingest\n"
+        "real = ingest.InputQueue.take\n"
+        "def take(self, stamp_id):\n"
+        "    self.passes = getattr(self, 'passes', 0) + 1\n"
+        "    if self.passes > 200:\n"
+        "        raise RuntimeError('injected fault')\n"
+        "    return real(self, stamp_id)\n"
+        "ingest.InputQueue.take = take\n"
+        "from posedot_service.run import serve\n"
+        f"sys.exit(serve(listen=['{endpoint(port)}']))\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.wait(timeout=60) == 3
+        assert "unhealthy, exiting: thread worker died" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
