@@ -2,12 +2,21 @@
 #   docker compose -f docker/compose.yaml up --build
 # Not run on the development machines (no docker engine there); it mirrors the tested
 # configuration: tests/test_service_ops.py runs two posedot instances behind a router.
+#
+# The router is reachable only on the compose network: no port is published, so nothing
+# outside can put poses or estimates without authentication. To open it to a lab network,
+# run it with config/zenoh-router-secure.json5 (TLS, a users file, access control; tested by
+# tests/test_security.py): uncomment the lines marked "secure" and put the router's
+# certificate, key and users file in docker/secrets/ (posedot then joins with
+# config/zenoh-tls-auth.json5).
 services:
   zenoh-router:
     image: eclipse/zenoh:1.10.2
-    command: ["--listen", "tcp/0.0.0.0:7447"]
-    ports:
-      - "7447:7447"
+    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    # secure: command: ["-c", "/etc/zenoh/zenoh-router-secure.json5"]
+    # secure: volumes: ["../config/zenoh-router-secure.json5:/etc/zenoh/zenoh-router-secure.json5:ro", "./secrets:/etc/zenoh/tls:ro"]
+    # secure: ports: ["7447:7447"]
+    restart: unless-stopped
 
   posedot:
     build:
@@ -17,6 +26,8 @@ services:
     environment:
       POSEDOT_INSTANCE: posedot-1
       POSEDOT_ESTIMATOR__MODES: '["centered", "causal"]'
+    # posedot serve exits 3 when a thread died or stalled (its watchdog): restart it
+    restart: unless-stopped
 
   simulator:
     build:
