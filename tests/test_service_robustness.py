@@ -214,3 +214,39 @@ def test_posedot_serve_exits_non_zero_when_a_thread_dies(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_idle_bodies_are_evicted_and_their_slots_serve_new_bodies(lab):  # noqa: F811
+    """max_bodies 2, history and idle timeout 1 s: a body silent for a second makes room, cleanly."""
+    service, client = lab({"ESTIMATOR__MODES": '["centered"]', "HISTORY__MAX_BODIES": "2", "HISTORY__DURATION": "1.0"})
+    out = Collector(client, "posedot/*/state")
+    settle(client)
+    t, p, q = _poses(n=120)
+
+    def send(body, rows):
+        client.put(f"mocap/{body}/pose", msgpack.packb({"t": t[rows].tolist(), "p": p[rows].tolist(), "q": q[rows].tolist()}), encoding=MP)
+
+    send("old", slice(0, 60))
+    send("keep", slice(0, 2))
+    wait_for(lambda: set(service.status()["bodies"]) == {"old", "keep"}, what="two bodies")
+    old_slot = service.bodies.tracks["old"].slot
+    send("refused", slice(0, 10))  # past max_bodies
+    wait_for(lambda: service.status()["counters"].get("rejected_body_samples") == 10, what="the third body refused")
+    for k in range(2, 120):  # "keep" goes on, a pose every 20 ms; "old" is silent
+        send("keep", slice(k, k + 1))
+        time.sleep(0.02)
+        if service.status()["counters"].get("evicted_bodies"):
+            break
+    wait_for(lambda: service.status()["counters"].get("evicted_bodies") == 1, timeout=5, what="the idle body evicted")
+    assert "keep" in service.status()["bodies"]
+    # its pending centred estimates went out before it was forgotten
+    assert len(out.messages("old")) == 60
+    send("new", slice(0, 120))
+    wait_for(lambda: len(out.messages("new")) >= 100, what="the new body's estimates")
+    status = service.status()
+    assert set(status["bodies"]) == {"keep", "new"} and service.bodies.tracks["new"].slot == old_slot
+    ok, err = get(client, "posedot/old/state?_time=[..]")
+    assert not ok and not err  # its history went with it
+    service.stop()  # flushes the new body's last centred estimates
+    wait_for(lambda: len(out.messages("new")) == 120, what="the new body's last estimates")
+    _check_against_batch(out.messages("new"), t, p, q, 0.1, "centered")  # the reused slot started afresh

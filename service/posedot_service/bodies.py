@@ -89,7 +89,9 @@ class Bodies:
         self._on_new = on_new
         cap = settings.history.max_bodies
         self.tracks: dict[str, Track] = {}
-        self.by_slot: list[Track] = []
+        self.by_slot: list[Track | None] = []  # None: a free slot (its body was evicted)
+        self._free: list[int] = []
+        self.last_seen = np.zeros(cap)  # wall time of each body's last sample
         self.key_slot: dict = {}  # input key -> slot, for bodies tracked (refused keys are not kept)
         self.received = np.zeros(cap, np.int64)
         self.estimated = np.zeros(cap, np.int64)
@@ -108,7 +110,31 @@ class Bodies:
         self._frame_layouts: dict = {}
 
     def __len__(self) -> int:
+        """Slots in use or freed: the engines' width."""
         return len(self.by_slot)
+
+    def live(self) -> list[Track]:
+        return [t for t in self.by_slot if t is not None]
+
+    def idle(self, now: float, timeout: float) -> list[Track]:
+        n = len(self.by_slot)
+        return [self.by_slot[s] for s in np.flatnonzero(self.last_seen[:n] < now - timeout).tolist() if self.by_slot[s] is not None]
+
+    def evict(self, track: Track) -> None:
+        """Forget a body: its name, statistics and frame layouts; its slot serves the next new body."""
+        slot = track.slot
+        del self.tracks[track.name]
+        self.by_slot[slot] = None
+        self._free.append(slot)
+        for key in [k for k, s in self.key_slot.items() if s == slot]:
+            del self.key_slot[key]
+        self._frame_layouts.clear()
+        for a in (self.received, self.estimated, self.published, self.queued_at, self._rate_count, self.rate_hz, self.last_seen):
+            a[slot] = 0
+        self.latency_ms[slot] = np.nan
+        self.slot_ns[slot] = -1
+        self.framed[slot] = self.has_imu[slot] = False
+        self.any_imu = any(t.imu is not None for t in self.tracks.values())
 
     def track(self, body: str, count: bool = True) -> Track | None:
         """The body's track, made on its first sample; None (counted, unless not count) if it is refused."""
@@ -130,15 +156,19 @@ class Bodies:
             return None
         imu_cfg = s.imu.get(body, s.imu.get("*"))
         imu = posedot.VirtualImu(imu_cfg.lever_arm, imu_cfg.orientation, imu_cfg.gravity) if imu_cfg else None
-        slot = len(self.tracks)
+        slot = self._free.pop(0) if self._free else len(self.by_slot)
         track = Track(body, slot, imu, None, body_entry(body))
         self._rate_t0[slot] = time.monotonic()
+        self.last_seen[slot] = time.time()
         self.has_imu[slot] = imu is not None
         self.any_imu |= imu is not None
         self.bytes.add(slot, name_bytes(body), track.tail)
         self._on_new(track)
         self.tracks[body] = track
-        self.by_slot.append(track)
+        if slot < len(self.by_slot):
+            self.by_slot[slot] = track
+        else:
+            self.by_slot.append(track)
         return track
 
     def set_time_type(self, track: Track, ns: bool) -> None:
@@ -196,10 +226,11 @@ class Bodies:
 
     def after_cycle(self, now: float, wall: float) -> None:
         """Each body's latency (its last sample of the cycle, to the cycle's last put) and rate (every second)."""
-        n = len(self.tracks)
+        n = len(self.by_slot)
         queued = self.queued_at[:n]
         done = queued > 0
         self.latency_ms[:n][done] = (wall - queued[done]) * 1e3
+        self.last_seen[:n][done] = queued[done]
         queued[:] = 0.0
         due = now - self._rate_t0[:n] >= 1.0
         if due.any():

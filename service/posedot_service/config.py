@@ -129,6 +129,18 @@ class HistorySettings(_Section):
     query_cap: PositiveInt = 10_000  # replies one query may return
     max_reestimate_window: PositiveFloat = 10.0  # seconds: the largest window a query may re-estimate with
     max_reestimate_span: PositiveFloat = 600.0  # seconds of poses one re-estimate query may cover
+    # a body without a sample for this long (wall clock; default and minimum: duration) is evicted
+    # with its history, and its slot serves a new body
+    idle_timeout: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _idle_after_retention(self):
+        if self.idle_timeout is None:
+            self.idle_timeout = self.duration
+        if self.idle_timeout < self.duration:
+            raise ValueError(f"idle_timeout ({self.idle_timeout:g} s) may not be shorter than duration ({self.duration:g} s): "
+                             "the history of an idle body is kept for duration after its last sample")
+        return self
 
 
 class QueueSettings(_Section):

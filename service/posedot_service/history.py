@@ -116,6 +116,11 @@ class Histories:
         """Slots the table has room for."""
         return len(self._bounds)
 
+    def clear(self, slot: int) -> None:
+        """Forget a slot's history (its body was evicted; the slot serves a new one)."""
+        if slot < len(self._bounds):
+            self._bounds[slot] = 0
+
     def count(self, slot: int) -> int:
         if slot >= len(self._bounds):
             return 0

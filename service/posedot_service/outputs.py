@@ -21,6 +21,10 @@ MATCH_POLL = 0.1  # seconds between reads of the matching status (about a new su
 MATCH_BATCH = 32  # matching statuses read per worker cycle
 
 
+def _no_put(*_args, **_kw) -> None:
+    """The put of a free slot (its body was evicted): nothing is published for it."""
+
+
 class StateOutputs:
     """Puts each estimate on its body's key (if subscribed) and in its frame's message (if any).
 
@@ -57,12 +61,21 @@ class StateOutputs:
         track.publisher = pub
         self.matched[track.slot] = True
         self._grace[track.slot] = time.monotonic() + MATCH_GRACE
-        self._puts.append(pub.put)
+        if track.slot < len(self._puts):  # a slot freed by an evicted body
+            self._puts[track.slot] = pub.put
+        else:
+            self._puts.append(pub.put)
+
+    def remove_body(self, track: Track) -> None:
+        track.publisher.undeclare()
+        self.matched[track.slot] = False
+        self._grace.pop(track.slot, None)
+        self._puts[track.slot] = _no_put
 
     def undeclare(self) -> None:
         if self.frame_pub is not None:
             self.frame_pub.undeclare()
-        for track in self.bodies.by_slot:
+        for track in self.bodies.live():
             track.publisher.undeclare()
 
     def poll_matching(self, now: float) -> None:
@@ -78,6 +91,8 @@ class StateOutputs:
         start = self._match_cursor
         end = min(len(tracks), start + MATCH_BATCH)
         for track in tracks[start:end]:
+            if track is None:  # a free slot
+                continue
             matching = track.publisher.matching_status.matching
             if not self._in_grace(track.slot, matching, now):
                 self.matched[track.slot] = matching

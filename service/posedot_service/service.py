@@ -64,6 +64,7 @@ class Service:
         self.arrival: deque = deque(maxlen=100_000)  # each of those samples' arrival (wall time)
         self.started = time.time()
         self._put_done: float | None = None  # when the current cycle's last put (zenoh, frame or ROS 2) returned
+        self._next_idle_check = 0.0
         self._subscribers: list = []
         self._declared: list = []
         self._threads: list[threading.Thread] = []
@@ -121,7 +122,7 @@ class Service:
             d.undeclare()
         self._withdraw_token()
         self.outputs.undeclare()
-        for track in self.bodies.by_slot:
+        for track in self.bodies.live():
             Ros2Output.undeclare(track)
         self._declared.clear()
 
@@ -220,7 +221,28 @@ class Service:
                 self._estimate(slots, t, P, Q, valid)
         done = self._put_done or time.time()
         self.bodies.after_cycle(time.monotonic(), done)
+        if done >= self._next_idle_check:
+            self._next_idle_check = done + 1.0
+            self._evict_idle(done)
         return done
+
+    def _evict_idle(self, now: float) -> None:
+        """Bodies without a sample for [history] idle_timeout: their pending estimates out, then forgotten with their history."""
+        for track in self.bodies.idle(now, self.settings.history.idle_timeout):
+            slot = np.array([track.slot], np.int64)
+            for mode in self.settings.estimator.modes:
+                if track.ns is not None:
+                    engine = self.engines.get(mode, track.ns, len(self.bodies))
+                    kd = np.int64 if track.ns else np.float64
+                    out, est, _ = engine.push(slot, np.zeros(1, kd), np.zeros((1, 3)), np.array([[1.0, 0, 0, 0]]), np.zeros(1, bool))
+                    self._publish(mode, out, est)  # a gap: its pending centred estimates
+                    engine.reset_slot(track.slot)
+            self.store.clear_slot(track.slot)
+            self.outputs.remove_body(track)
+            Ros2Output.undeclare(track)
+            self.bodies.evict(track)
+            self.counters["evicted_bodies"] += 1
+            log.info("body %s evicted: no sample for %g s", track.name, self.settings.history.idle_timeout)
 
     def _estimate(self, slots, t, P, Q, valid) -> None:
         for k, mode in enumerate(self.settings.estimator.modes):

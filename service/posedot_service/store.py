@@ -77,6 +77,14 @@ class Store:
             table = tables[key] = Histories(width, s.duration, s.max_samples, ns=ns)
         table.append(slots, keys, rows)
 
+    def clear_slot(self, slot: int) -> None:
+        """Fold what is pending, then forget the slot in every table (the caller holds the service's lock)."""
+        poses, estimates = self.take_pending()
+        with self.lock:
+            self.fold(poses, estimates)
+            for table in (*self.poses.values(), *self.estimates.values()):
+                table.clear(slot)
+
     def last_keys(self, timeout: float = -1) -> dict | None:
         """slot -> newest folded pose time; None if the histories stayed locked for timeout seconds."""
         if not self.lock.acquire(timeout=timeout):

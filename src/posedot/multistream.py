@@ -265,6 +265,12 @@ class MultiStreamingEstimator:
     def pending(self, slot: int) -> int:
         return int(self._st[slot, _END] - self._st[slot, _NEXT])
 
+    def reset_slot(self, slot: int) -> None:
+        """Forget a slot's stream (its pending estimates too: flush them first with a gap), for a new body."""
+        self._st[slot] = 0
+        self._anchor_key[slot] = 0
+        self._last_key[slot] = 0
+
     def add_slots(self, count: int) -> None:
         grow = lambda a: np.concatenate([a, np.zeros((count,) + a.shape[1:], dtype=a.dtype)])  # noqa: E731
         self._keys, self._x, self._pre, self._st = map(grow, (self._keys, self._x, self._pre, self._st))
