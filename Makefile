@@ -45,7 +45,7 @@ stream-hour: install
 # Mutation testing of the core and the wire decoders with cosmic-ray (mutate.toml): a seeded
 # sample of MUTATE_SAMPLE mutants per module (0: all, ~1300, hours), each run against that
 # module's focused tests. Report in out/mutate/report.txt. e.g. make mutate MUTATE_MODULES=timebase,batch
-MUTATE_MODULES ?= regression,timebase,windows,multistream,batch,quaternion,validation,streaming,wire,fastwire
+MUTATE_MODULES ?= regression,timebase,windows,multistream,batch,quaternion,validation,streaming,wire,fastwire,msgbits,fastpack
 MUTATE_SAMPLE  ?= 12
 $(VENV)/.mutate-installed: $(VENV)/.installed
 	$(BIN)/python -m pip install --quiet -e '.[test,mutate]'

@@ -62,13 +62,15 @@ TESTS = {
     "streaming": ["tests/test_robustness.py", "tests/test_window_edges.py", *STREAM, "tests/test_multistream.py"],
     "wire": ["tests/test_wire.py", "tests/test_fastwire.py"],
     "fastwire": ["tests/test_fastwire.py", "tests/test_wire.py"],
+    "msgbits": ["tests/test_fastwire.py", "tests/test_wire.py"],
+    "fastpack": ["tests/test_fastwire.py", "tests/test_wire.py"],
 }
 PYTEST = ["-x", "-q", "-p", "no:cacheprovider", "--hypothesis-seed=0", "-o", "addopts="]
 
 
 def path_of(module: str) -> Path:
     """The file of a mutated module: the core's, or the service's wire codecs."""
-    return (SERVICE if module in ("wire", "fastwire") else SRC) / f"{module}.py"
+    return (SERVICE if module in ("wire", "fastwire", "msgbits", "fastpack") else SRC) / f"{module}.py"
 
 
 def sha(path: Path) -> str:

@@ -55,7 +55,7 @@ def pack_frame_state(t, mode: str, names: list[bytes], states: list[bytes]) -> b
     """{"t" or "t_ns": t, "mode": mode, "bodies": {name: state message}} in msgpack, assembled piece by piece.
 
     names[k] is wire.name_bytes() of the body whose message is states[k]; the service
-    assembles the same bytes with fastwire.pack_messages.
+    assembles the same bytes with fastpack.pack_messages.
     """
     from posedot_service import wire
 

@@ -154,7 +154,7 @@ class StateOutputs:
                     puts[b](flats[w][a:z], timestamp=stamp())
 
     def _messages(self, est, slots, rows: np.ndarray):
-        """rows' frame entries and messages: ([(flat, at)] per layout, see fastwire.pack_messages; part).
+        """rows' frame entries and messages: ([(flat, at)] per layout, see fastpack.pack_messages; part).
 
         Rows are packed in time order, so that a frame's entries are adjacent;
         part[row] says which (flat, at) holds the row.

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict
 
 from posedot.errors import InvalidPose
 
-from . import fastwire
+from . import fastpack
 
 MSGPACK = "application/msgpack"
 JSON = "application/json"
@@ -287,13 +287,13 @@ def _state_numbers(est, imu):
 def pack_state_rows(est, imu=None) -> np.ndarray:
     """(rows, bytes) uint8: each row's state message up to, not including, its body entry."""
     (template, f_off, i_off, valid_at), floats, ints = _state_numbers(est, imu)
-    return fastwire.pack_rows(template, f_off, i_off, valid_at, floats, ints, est.valid)
+    return fastpack.pack_rows(template, f_off, i_off, valid_at, floats, ints, est.valid)
 
 
 def pack_state_messages(est, order, slots, table, name_at, tail_at, imu=None):
-    """Frame entries and whole state messages of rows in order: see fastwire.pack_messages."""
+    """Frame entries and whole state messages of rows in order: see fastpack.pack_messages."""
     (template, f_off, i_off, valid_at), floats, ints = _state_numbers(est, imu)
-    return fastwire.pack_messages(template, f_off, i_off, valid_at, floats, ints, est.valid, order, slots, table, name_at, tail_at)
+    return fastpack.pack_messages(template, f_off, i_off, valid_at, floats, ints, est.valid, order, slots, table, name_at, tail_at)
 
 
 def pack_states_many(est, tails: list[bytes], imu=None) -> list[bytes]:
