@@ -22,10 +22,10 @@ v_world, a_world, then sigma of v, omega, a, alpha, then valid (1.0 / 0.0).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, prange
+
+from .uncertainty import propagate_sigma
 
 N_CHANNELS = 7
 _PAIRS = [(i, j) for i in range(3) for j in range(i, 3)] + [(i, j) for i in range(3, 7) for j in range(i, 7)]
@@ -156,53 +156,40 @@ def estimate_blocks(keys, unit, x, lo, hi, b_start, b_end, h, narrow_n, min_samp
         _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, c * nb // chunks, (c + 1) * nb // chunks, h, narrow_n, min_samples, out)
 
 
-@njit(cache=True)
-def _skew(v, s):
-    s[0, 0] = 0.0
-    s[0, 1] = -v[2]
-    s[0, 2] = v[1]
-    s[1, 0] = v[2]
-    s[1, 1] = 0.0
-    s[1, 2] = -v[0]
-    s[2, 0] = -v[1]
-    s[2, 1] = v[0]
-    s[2, 2] = 0.0
+@njit(cache=True, inline="always")
+def residual_covariance(S, beta, b, n, cov_p, cov_q):
+    """Per-sample covariance of the position (cov_p) and quaternion (cov_q) channels from the fit's residuals."""
+    # residual covariance per sample: (Σ y_i y_j - β_i · b_j) / (n - 3)
+    inv_dof = 1.0 / (n - 3) if n > 3 else np.nan
+    for p in range(N_PAIRS):
+        i, j = PAIR_I[p], PAIR_J[p]
+        rss = S[_YY0 + p] - (beta[0, i] * b[0, j] + beta[1, i] * b[1, j] + beta[2, i] * b[2, j])
+        var = rss * inv_dof
+        if i < 3:
+            cov_p[i, j] = var
+            cov_p[j, i] = var
+        else:
+            cov_q[i - 3, j - 3] = var
+            cov_q[j - 3, i - 3] = var
 
 
-@njit(cache=True)
-def _mul(a, b, out):
-    for i in range(a.shape[0]):
-        for j in range(b.shape[1]):
-            acc = 0.0
-            for k in range(a.shape[1]):
-                acc += a[i, k] * b[k, j]
-            out[i, j] = acc
-
-
-@njit(cache=True)
-def _diag_asbt(a, s, b, i):
-    """(A S Bᵀ)[i, i]."""
-    acc = 0.0
-    for j in range(a.shape[1]):
-        for k in range(b.shape[1]):
-            acc += a[i, j] * s[j, k] * b[i, k]
-    return acc
-
-
-@njit(cache=True)
-def _diag_as(a, s, i):
-    """(A S)[i, i]."""
-    acc = 0.0
-    for j in range(a.shape[1]):
-        acc += a[i, j] * s[j, i]
-    return acc
-
-
-@njit(cache=True)
-def _sigma(var):
-    if var != var:  # no residual degrees of freedom
-        return np.nan
-    return math.sqrt(var) if var > 0 else 0.0  # rounding can make a zero variance negative
+@njit(cache=True, inline="always")
+def rotations(q, R, E):
+    """R(q), body -> world, and E(q), the rows of Im(q̄ ⊙ ·), of a unit quaternion [w, x, y, z]."""
+    w, qx, qy, qz = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
+    R[0, 1] = 2 * (qx * qy - w * qz)
+    R[0, 2] = 2 * (qx * qz + w * qy)
+    R[1, 0] = 2 * (qx * qy + w * qz)
+    R[1, 1] = 1 - 2 * (qx * qx + qz * qz)
+    R[1, 2] = 2 * (qy * qz - w * qx)
+    R[2, 0] = 2 * (qx * qz - w * qy)
+    R[2, 1] = 2 * (qy * qz + w * qx)
+    R[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+    # E(q) p = Im(q̄ ⊙ p) = w p_v - p_0 q_v - q_v × p_v
+    E[0, 0], E[0, 1], E[0, 2], E[0, 3] = -qx, w, qz, -qy
+    E[1, 0], E[1, 1], E[1, 2], E[1, 3] = -qy, -qz, w, qx
+    E[2, 0], E[2, 1], E[2, 2], E[2, 3] = -qz, qy, -qx, w
 
 
 @njit(cache=True, error_model="numpy")
@@ -227,15 +214,8 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
     cov_q = np.empty((4, 4))
     R = np.empty((3, 3))
     E = np.empty((3, 4))
-    tmp34 = np.empty((3, 4))
-    tmp33 = np.empty((3, 3))
-    s_th = np.empty((3, 3))
-    s_pb = np.empty((3, 3))
-    Vx = np.empty((3, 3))
-    Wx = np.empty((3, 3))
-    J_om = np.empty((3, 3))
-    J_al = np.empty((3, 3))
-    K = np.empty((3, 3))
+    work = (np.empty((3, 4)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)),
+            np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)))  # scratch of propagate_sigma
     v = np.empty(3)
     om = np.empty(3)
     al = np.empty(3)
@@ -280,38 +260,14 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
             beta[0, c] = (a00 * b[0, c] + a01 * b[1, c] + a02 * b[2, c]) * inv
             beta[1, c] = (a01 * b[0, c] + a11 * b[1, c] + a12 * b[2, c]) * inv
             beta[2, c] = (a02 * b[0, c] + a12 * b[1, c] + a22 * b[2, c]) * inv
-        # residual covariance per sample: (Σ y_i y_j - β_i · b_j) / (n - 3)
-        inv_dof = 1.0 / (n - 3) if n > 3 else np.nan
-        for p in range(N_PAIRS):
-            i, j = PAIR_I[p], PAIR_J[p]
-            rss = S[_YY0 + p] - (beta[0, i] * b[0, j] + beta[1, i] * b[1, j] + beta[2, i] * b[2, j])
-            var = rss * inv_dof
-            if i < 3:
-                cov_p[i, j] = var
-                cov_p[j, i] = var
-            else:
-                cov_q[i - 3, j - 3] = var
-                cov_q[j - 3, i - 3] = var
+        residual_covariance(S, beta, b, n, cov_p, cov_q)
         c11 = a11 * inv * ih2
         c22 = 4.0 * a22 * inv * ih2 * ih2
         c12 = 2.0 * a12 * inv * ih2 * ih
         c10 = a01 * inv * ih
         c20 = 2.0 * a02 * inv * ih2
 
-        w, qx, qy, qz = q_t[r, 0], q_t[r, 1], q_t[r, 2], q_t[r, 3]
-        R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
-        R[0, 1] = 2 * (qx * qy - w * qz)
-        R[0, 2] = 2 * (qx * qz + w * qy)
-        R[1, 0] = 2 * (qx * qy + w * qz)
-        R[1, 1] = 1 - 2 * (qx * qx + qz * qz)
-        R[1, 2] = 2 * (qy * qz - w * qx)
-        R[2, 0] = 2 * (qx * qz - w * qy)
-        R[2, 1] = 2 * (qy * qz + w * qx)
-        R[2, 2] = 1 - 2 * (qx * qx + qy * qy)
-        # E(q) p = Im(q̄ ⊙ p) = w p_v - p_0 q_v - q_v × p_v
-        E[0, 0], E[0, 1], E[0, 2], E[0, 3] = -qx, w, qz, -qy
-        E[1, 0], E[1, 1], E[1, 2], E[1, 3] = -qy, -qz, w, qx
-        E[2, 0], E[2, 1], E[2, 2], E[2, 3] = -qz, qy, -qx, w
+        rotations(q_t[r], R, E)
         z0 = 0.0
         z0dd = 0.0
         for i in range(4):
@@ -345,56 +301,7 @@ def solve_windows(sums, delta, q_t, h, min_samples, out):
         o[7] = a_reg[1] - (om[2] * v[0] - om[0] * v[2])
         o[8] = a_reg[2] - (om[0] * v[1] - om[1] * v[0])
 
-        # --- uncertainty ---------------------------------------------------
-        _mul(E, cov_q, tmp34)
-        for i in range(3):
-            for j in range(3):
-                acc = 0.0
-                for m in range(4):
-                    acc += tmp34[i, m] * E[j, m]
-                s_th[i, j] = 4.0 * acc
-        _mul(cov_p, R, tmp33)  # s_pb = Rᵀ Σp R
-        for i in range(3):
-            for j in range(3):
-                acc = 0.0
-                for m in range(3):
-                    acc += R[m, i] * tmp33[m, j]
-                s_pb[i, j] = acc
-        _skew(v, Vx)
-        _skew(om, Wx)
-        _skew(al, J_al)
-        for i in range(3):
-            for j in range(3):
-                J_om[i, j] = 0.5 * Wx[i, j]
-                J_al[i, j] *= 0.5
-            J_om[i, i] -= z0
-            J_al[i, i] -= z0dd
-        _skew(a_reg, K)  # K = ∂a/∂δθ = [a_reg]× + Vx J_om - Wx Vx
-        _mul(Vx, J_om, tmp33)
-        for i in range(3):
-            for j in range(3):
-                K[i, j] += tmp33[i, j]
-        _mul(Wx, Vx, tmp33)
-        for i in range(3):
-            for j in range(3):
-                K[i, j] -= tmp33[i, j]
-        for i in range(3):
-            vx_th_vx = _diag_asbt(Vx, s_th, Vx, i)
-            var_v = s_pb[i, i] * c11 + vx_th_vx
-            var_om = s_th[i, i] * c11 + _diag_asbt(J_om, s_th, J_om, i) + 2 * c10 * _diag_as(J_om, s_th, i)
-            var_al = s_th[i, i] * c22 + _diag_asbt(J_al, s_th, J_al, i) + 2 * c20 * _diag_as(J_al, s_th, i)
-            var_a = (
-                s_pb[i, i] * c22
-                + _diag_asbt(Wx, s_pb, Wx, i) * c11
-                - 2 * c12 * _diag_as(Wx, s_pb, i)
-                + vx_th_vx * c11
-                + _diag_asbt(K, s_th, K, i)
-                + 2 * c10 * _diag_asbt(Vx, s_th, K, i)
-            )
-            o[18 + i] = _sigma(var_v)
-            o[21 + i] = _sigma(var_om)
-            o[24 + i] = _sigma(var_a)
-            o[27 + i] = _sigma(var_al)
+        propagate_sigma(o, R, E, cov_p, cov_q, v, om, al, a_reg, z0, z0dd, c11, c22, c12, c10, c20, work)
         o[OUT_VALID] = 1.0
 
 
