@@ -159,3 +159,23 @@ def test_a_truncated_pose_message_is_declined_and_spares_its_neighbours():
     for k in range(len(good)):
         ok = fastwire.parse_poses([good, good[:k], good])[0]
         assert ok.tolist() == [True, False, True]
+
+
+@pytest.mark.parametrize(
+    "bodies",
+    [
+        {5: {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}},  # a name that is not a string
+        {"a": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0], "ready": False}},  # another five-letter key, a bool
+        {"a": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0], "valid": 1}},  # valid that is not a bool
+    ],
+    ids=["int name", "extra five-letter bool", "valid not a bool"],
+)
+def test_frames_the_fast_path_must_not_misread(bodies):
+    """Declined, or read exactly as the generic decoder reads them (which then decides)."""
+    payload = msgpack.packb({"t": 1.0, "bodies": bodies})
+    fast = fastwire.parse_frame(payload)
+    generic = _generic(payload)
+    if fast is not None:
+        _assert_same(fast, generic)
+    if isinstance(generic, InvalidPose) or any(not isinstance(k, str) for k in bodies):
+        assert fast is None

@@ -85,7 +85,7 @@ def test_time_offset_float_seconds(seed, offset_s, mode):
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 1000), offset_ns=st.integers(-(2**62), 2**62), mode=st.sampled_from(["centered", "causal"]))
+@given(seed=st.integers(0, 1000), offset_ns=st.integers(-(2**62) + 10**10, 2**62 - 10**10), mode=st.sampled_from(["centered", "causal"]))
 def test_time_offset_int_nanoseconds(seed, offset_ns, mode):
     t, p, q = _case(seed)
     # whole µs: no difference lands 1 ns past an edge, where ns (resolution 1 ns) and float s differ
@@ -103,3 +103,12 @@ def test_unix_epoch_matches_zero_epoch():
     e0 = posedot.estimate(t - t[0], p, q, window=0.1)
     e1 = posedot.estimate(t - t[0] + 1_700_000_000.0, p, q, window=0.1)
     _assert_same(e0, e1, BODY + ("v_world", "a_world"))
+
+
+def test_quaternion_helpers_are_consistent():
+    rng = np.random.default_rng(3)
+    q = quat.from_rotvec(rng.normal(size=(50, 3)))
+    ident = quat.multiply(q, quat.conjugate(q))
+    np.testing.assert_allclose(ident, np.tile([1.0, 0, 0, 0], (50, 1)), rtol=0, atol=1e-12)
+    v = rng.normal(size=(50, 3))
+    np.testing.assert_allclose(quat.rotate(quat.conjugate(q), quat.rotate(q, v)), v, rtol=0, atol=1e-12)

@@ -147,3 +147,75 @@ def test_times_at_the_limits_are_accepted():
     t = np.array([-(2**62), -(2**62) + 10_000_000, 2**62 - 10_000_000, 2**62], dtype=np.int64)
     est = posedot.estimate(t, np.zeros((4, 3)), np.tile([1.0, 0, 0, 0], (4, 1)), max_gap=1.0)
     assert est.t.tolist() == t.tolist()
+
+
+def test_a_step_of_exactly_max_gap_does_not_split_and_a_longer_one_does():
+    t = np.array([0, 10, 20, 30, 40, 50], dtype=np.int64) * 1_000_000  # 10 ms steps, int ns: exact
+    t2 = t.copy()
+    t2[3:] += 1  # one step of 10 ms + 1 ns
+    p, q = np.zeros((6, 3)), np.tile([1.0, 0, 0, 0], (6, 1))
+    assert posedot.estimate(t, p, q, window=1.0, max_gap=0.01).n.tolist() == [6] * 6
+    assert posedot.estimate(t2, p, q, window=1.0, max_gap=0.01).n.tolist() == [3] * 6
+
+
+def test_dropouts_carry_no_pose_in_the_output():
+    t, p, q = _poses(n=50)
+    valid = np.ones(50, bool)
+    valid[20] = False
+    est = posedot.estimate(t, p, q, valid=valid)
+    assert np.isnan(est.p[20]).all() and np.isnan(est.q[20]).all() and not est.valid[20]
+    np.testing.assert_array_equal(est.p[valid], p[valid])
+
+
+@pytest.mark.parametrize("max_gap", [0, 0.0, -1.0, float("nan"), float("inf")])
+def test_max_gap_must_be_a_positive_finite_number(max_gap):
+    t, p, q = _poses(n=20)
+    with pytest.raises(ValueError, match="max_gap"):
+        posedot.estimate(t, p, q, max_gap=max_gap)
+
+
+def test_streaming_goes_on_after_a_refused_sample_in_a_batch():
+    """A NaN time, and a malformed sample (the per-sample path), each refused; the samples after them taken."""
+    t, p, q = _poses(n=20)
+    s = posedot.StreamingEstimator(mode="causal")
+    tt = t.copy()
+    tt[5] = np.nan
+    up = s.push_many(tt, p, q)
+    assert [r.index for r in up.rejected] == [5] and len(up.estimates) == 19
+    s = posedot.StreamingEstimator(mode="causal")
+    mixed = [float(v) for v in t[:10]]
+    mixed[3] = "noon"
+    up = s.push_many(mixed, p[:10], q[:10])
+    assert [r.index for r in up.rejected] == [3] and len(up.estimates) == 9
+
+
+def test_integer_ns_through_the_per_sample_path():
+    """Lists of Python ints with one malformed sample go sample by sample: every int in int64 is taken."""
+    t_ns = [1_700_000_000_000_000_000 + 10_000_000 * k for k in range(8)]
+    t_ns[4] = None
+    p, q = np.zeros((8, 3)), np.tile([1.0, 0, 0, 0], (8, 1))
+    up = posedot.StreamingEstimator(mode="causal").push_many(t_ns, p, q)
+    assert [r.index for r in up.rejected] == [4] and up.estimates.t.tolist() == [x for x in t_ns if x is not None]
+
+
+def test_the_one_pass_check_agrees_with_the_full_one():
+    """validation's fast path says True exactly for arrays the full check accepts."""
+    from posedot.validation import QUAT_NORM_TOLERANCE, _all_good
+
+    t, p, q = _poses(n=30)
+    present = np.ones(30, bool)
+    out = np.empty_like(q)
+    assert _all_good(t, p, q, present, QUAT_NORM_TOLERANCE, out)
+    np.testing.assert_allclose(out, q / np.linalg.norm(q, axis=1)[:, None], rtol=0, atol=1e-15)
+    bad = {
+        "time not increasing": (lambda a, b, c: a.__setitem__(7, a[6])),
+        "time inf": (lambda a, b, c: a.__setitem__(29, np.inf)),
+        "position nan": (lambda a, b, c: b.__setitem__((3, 1), np.nan)),
+        "quaternion far from unit": (lambda a, b, c: c.__setitem__(4, c[4] * 1.5)),
+    }
+    for name, spoil in bad.items():
+        tt, pp, qq = t.copy(), p.copy(), q.copy()
+        spoil(tt, pp, qq)
+        assert not _all_good(tt, pp, qq, present, QUAT_NORM_TOLERANCE, out), name
+        with pytest.raises(InvalidPose):
+            posedot.estimate(tt, pp, qq)

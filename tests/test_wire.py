@@ -91,3 +91,9 @@ def test_a_sample_window_state_says_so_in_both_encodings():
     as_msgpack = wire.state_dicts("b", est)
     assert all(math.isnan(m["window"]) for m in as_msgpack)
     assert all(math.isnan(msgpack.unpackb(b)["window"]) for b in pack_states("b", est))
+
+
+def test_a_batch_without_valid_is_all_valid():
+    t = [1.0, 1.01, 1.02]
+    got = wire.decode_poses({"t": t, "p": [[0.0, 0.0, 0.0]] * 3, "q": [[1.0, 0.0, 0.0, 0.0]] * 3})
+    assert [v for *_, v in got] == [True, True, True] and [g[0] for g in got] == t
