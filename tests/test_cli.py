@@ -146,3 +146,20 @@ def test_compare_prints_gyroscope_rms():
 def test_bench_quick_runs():
     proc = run("bench", "core", "--quick", "--repeat", "1")
     assert "max/min" in proc.stdout and "savgol" in proc.stdout and "speed-up" in proc.stdout
+
+
+def test_window_samples_on_the_command_line(tmp_path):
+    t_ns = (1_700_000_000 * 10**9 + np.arange(300) * 5_000_000).astype(np.int64)  # 200 Hz, uniform
+    tr = truth((t_ns - t_ns[0]) * 1e-9)
+    src = tmp_path / "in.csv"
+    write_poses(src, [str(v) for v in t_ns], tr["p"], tr["q"], header=("t_ns", "px", "py", "pz", "qw", "qx", "qy", "qz"))
+    run("estimate", src, "-o", tmp_path / "o.csv", "--window-samples", "11")
+    header, rows = read(tmp_path / "o.csv")
+    est = posedot.estimate(t_ns, tr["p"], tr["q"], window_samples=11)
+    assert [int(r[header.index("n")]) for r in rows] == est.n.tolist()
+    got = np.array([float(r[header.index("a_x")]) for r in rows])
+    np.testing.assert_allclose(got[est.valid], est.a[est.valid, 0], rtol=1e-9, atol=1e-12)
+    proc = run("estimate", src, "-o", tmp_path / "o.csv", "--window-samples", "10", check=False)
+    assert proc.returncode == 2 and "odd" in proc.stderr
+    proc = run("estimate", src, "-o", tmp_path / "o.csv", "--window-samples", "11", "--window", "0.1", check=False)
+    assert proc.returncode == 2 and "not allowed with argument" in proc.stderr

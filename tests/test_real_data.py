@@ -30,7 +30,7 @@ def _literal_omega(t, p, q, targets, window):
     out = np.empty((len(targets), 3))
     for r, i in enumerate(targets):
         cand = range(max(0, i - 100), min(len(t), i + 101))
-        win = [(tuple(p[j]), qc[j], float(t[j])) for j in cand if t[i] - window / 2 <= t[j] <= t[i] + window / 2]
+        win = [(tuple(p[j]), qc[j], float(t[j])) for j in cand if paper.within(t[j], t[i] - window / 2, t[i] + window / 2)]
         out[r] = paper.motion_regression_6d(win, float(t[i]), qc[i])[1]
     return out
 
@@ -44,7 +44,7 @@ def _literal_omega(t, p, q, targets, window):
         ("broad_15_excerpt.csv", 0.05, 0.21),
     ],
 )
-def test_omega_matches_gyroscope_at_least_as_well_as_the_paper(name, window, bound):
+def test_omega_on_real_data_is_the_papers_sample_by_sample(name, window, bound):
     t, p, q, present, gyro = _load(name)
     est = posedot.estimate(t, p, q, window=window, valid=present)
     use = interior(est)
@@ -58,7 +58,10 @@ def test_omega_matches_gyroscope_at_least_as_well_as_the_paper(name, window, bou
     lit.omega[targets] = _literal_omega(t, p, q, targets, window)
     theirs = compare_gyro(lit, gyro, mask)
     assert ours.samples == theirs.samples == len(targets)
-    assert ours.rms <= theirs.rms * (1 + 1e-9)
+    # sample by sample: posedot is the paper's algorithm on real data too
+    scale = np.abs(lit.omega[targets]).max()
+    np.testing.assert_allclose(est.omega[targets], lit.omega[targets], rtol=0, atol=1e-9 * scale)
+    assert ours.rms == pytest.approx(theirs.rms, rel=1e-9)
     assert ours.rms < bound  # what these excerpts give today (rad/s), against regressions
     # and the full excerpt, every interior sample
     assert compare_gyro(est, gyro).rms < bound

@@ -1,6 +1,7 @@
 """The zenoh service end to end, on real sessions over loopback."""
 
 import json
+import math
 import threading
 import time
 
@@ -27,7 +28,10 @@ def lab(tmp_path):
     made = []
 
     def make(env=None, **settings_env):
-        env = {f"POSEDOT_{k.upper()}": v for k, v in (env or {}).items()}
+        # tests that count every live state run with congestion "block" (nothing dropped on a loaded
+        # machine); the tests of "drop", the default, say so
+        env = {"OUTPUT__CONGESTION_CONTROL": "block", **(env or {})}
+        env = {f"POSEDOT_{k.upper()}": v for k, v in env.items()}
         port = free_port()
         settings = load_settings(env={"POSEDOT_INSTANCE": f"test{port}", **env})
         srv_session = zenoh.open(config(listen=endpoint(port), service=True))  # as `posedot serve` opens it
@@ -582,3 +586,21 @@ def test_a_body_keeps_its_time_type_and_refuses_the_other(lab):
     _check_against_batch(out.messages("mixed"), t, p, q, 0.1, "causal")
     assert service.status()["bodies"]["mixed"]["rejected"] == {"time_type": 15}
     assert service.status()["bodies"]["mixed"]["received"] == 135
+
+
+def test_a_sample_window_in_the_service(lab):
+    service, client = lab({"ESTIMATOR__MODES": '["causal", "centered"]', "ESTIMATOR__WINDOW_SAMPLES": "9"})
+    out = Collector(client, "posedot/*/state")
+    settle(client)
+    t, p, q = _poses(n=120)
+    client.put("mocap/w9/pose", msgpack.packb({"t": t.tolist(), "p": p.tolist(), "q": q.tolist()}), encoding=MP)
+    wait_for(lambda: len(out.messages("w9", "causal")) == 120, what="causal estimates")
+    service.stop()
+    wait_for(lambda: len(out.messages("w9", "centered")) == 120, what="centred estimates")
+    for mode in ("causal", "centered"):
+        msgs = out.messages("w9", mode)
+        ref = posedot.estimate(t, p, q, window_samples=9, mode=mode)
+        assert [m["n"] for m in msgs] == ref.n.tolist() and all(math.isnan(m["window"]) for m in msgs)
+        for k in FIELDS:
+            got, want = np.array([m[k] for m in msgs], dtype=float), getattr(ref, k)
+            assert np.nanmax(np.abs(got - want)) <= 1e-9 * np.nanmax(np.abs(want)), (mode, k)

@@ -106,7 +106,7 @@ BODIES = ("norm", *(f"other{k}" for k in range(29)))
 
 def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
     """A subscriber taking 20 ms a sample on posedot/**, and re-estimates of huge windows, beside a normal subscriber."""
-    service, client = lab({"ESTIMATOR__MODES": '["causal"]', "HISTORY__MAX_REESTIMATE_WINDOW": "5"})
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]', "HISTORY__MAX_REESTIMATE_WINDOW": "5", "OUTPUT__CONGESTION_CONTROL": "drop"})
     slow_session, normal_session, query_session = (zenoh.open(config(connect=service.test_endpoint)) for _ in range(3))
     stop = threading.Event()
     slow_got = []

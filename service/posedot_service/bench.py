@@ -162,6 +162,7 @@ def _run(case: dict, through_service: bool, warmup: float) -> dict:
 
 CASES = {
     "per_pose_36k": {"bodies": 100, "rate": 360.0, "duration": 5.0, "frames": False},
+    "per_pose_100k": {"bodies": 100, "rate": 1000.0, "duration": 5.0, "frames": False},
     "frames_300k": {"bodies": 100, "rate": 3000.0, "duration": 3.0, "frames": True},
     "latency_20k": {"bodies": 50, "rate": 400.0, "duration": 5.0, "frames": False},
 }
