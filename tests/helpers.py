@@ -31,7 +31,7 @@ def stream(t, p, q, chunk: int | None = None, **kw) -> posedot.Estimates:
             assert not up.rejected, up.rejected
             parts.append(up.estimates)
     parts.append(s.flush())
-    return posedot.Estimates.concat(parts, s.window, s.mode)
+    return posedot.Estimates.concat(parts, s.window, s.mode, s.window_samples)
 
 
 def noisy(tr: dict, sigma_p: float, sigma_deg: float, seed: int = 0, flip: float = 0.0):

@@ -16,6 +16,8 @@ import posedot
 from posedot import paper
 from posedot.recordings import read_pose_csv
 
+from helpers import stream
+
 RATES = (100, 120, 200, 240, 360)
 MODEL_BIAS = 0.025  # m/s²: the model's own error on this motion at Δt = 0.1 s (0.018-0.020 measured)
 WINDOW = 0.1
@@ -33,10 +35,7 @@ def grid(rate, t0, ns, seconds=6.0):
 
 
 def streamed(t, p, q, **kw):
-    s = posedot.StreamingEstimator(**kw)
-    parts = [s.push_many(t[i : i + 97], p[i : i + 97], q[i : i + 97]).estimates for i in range(0, len(t), 97)]
-    parts.append(s.flush())
-    return posedot.Estimates.concat(parts, parts[0].window, parts[0].mode, parts[0].window_samples)
+    return stream(t, p, q, chunk=97, **kw)
 
 
 CASES = [(r, t0, ns) for r in RATES for t0 in (0.0, 1.7e9) for ns in (False, True)]

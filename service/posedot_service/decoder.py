@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from posedot.errors import InvalidPose
-from posedot.validation import QUAT_NORM_TOLERANCE, TIME_LIMIT, to_wxyz
+from posedot.validation import TIME_LIMIT, pose_problems, problem_message, to_wxyz
 
 from . import fastwire, ros2, wire
 from .bodies import Bodies
@@ -144,7 +144,7 @@ class Decoder:
     def _parsed_pose(self, key, parsed, j, queued_at, cols) -> None:
         _, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed
         bodies = self.bodies
-        name = key.split("/")[self._body_chunk]
+        name = self._body_of(POSE, key)
         ns = bool(p_ns[j])
         t = int(p_ti[j]) if ns else float(p_tf[j])
         if self._new_body_refused(name, t, p_P[j], p_Q[j], bool(p_valid[j])):
@@ -241,9 +241,8 @@ def first_pose_problem(t, p, q) -> str | None:
         return f"has the time {t}"
     if not -TIME_LIMIT <= t <= TIME_LIMIT:
         return f"has the time {t}, outside ±2^62"
-    if p is None or q is None or not all(math.isfinite(float(v)) for v in (*p, *q)):
-        return "is not finite"
-    norm = math.sqrt(sum(float(v) * float(v) for v in q))
-    if not abs(norm - 1.0) <= QUAT_NORM_TOLERANCE:
-        return f"has a quaternion of norm {norm:.6g}"
-    return None
+    if p is None or q is None:
+        return "has no pose"
+    P, Q = np.asarray(p, np.float64).reshape(1, 3), np.asarray(q, np.float64).reshape(1, 4)
+    reason, norm = pose_problems(P, Q, np.ones(1, bool))  # the estimator's own checks and words
+    return None if not reason[0] else problem_message(str(reason[0]), P[0], Q[0], norm[0])
