@@ -66,6 +66,7 @@ def _check_against_batch(msgs, t, p, q, window, mode):
     ref = posedot.estimate(t, p, q, window=window, mode=mode)
     assert [m["valid"] for m in msgs] == ref.valid.tolist()
     assert [m["n"] for m in msgs] == ref.n.tolist()
+    assert [m["seq"] for m in msgs] == list(range(len(msgs)))  # per body and mode, no gap
     assert all(m["window"] == window and m["mode"] == mode for m in msgs)
     np.testing.assert_array_equal(np.array([m["p"] for m in msgs]), p)  # positions pass through untouched
     got_q = np.array([m["q"] for m in msgs])  # unit, and sign-continuous: q up to sign, to rounding
@@ -170,6 +171,7 @@ def test_queries_latest_range_limit_cap_and_reestimate(lab):
     lo, hi = float(t[100]), float(t[199])
     ok, err = get(client, f"posedot/a/state?_time=[{lo!r}..{hi!r}]")
     assert not err and [m["t"] for _, m in ok] == t[100:200].tolist()
+    assert [m["seq"] for _, m in ok] == list(range(100, 200))  # the live stream's seq, kept in the history
     ok, err = get(client, f"posedot/a/state?_time=]{lo!r}..{hi!r}[")
     assert [m["t"] for _, m in ok] == t[101:199].tolist()
     ok, err = get(client, "posedot/a/state?_time=[..]")  # 300 > cap of 150
@@ -189,7 +191,7 @@ def test_queries_latest_range_limit_cap_and_reestimate(lab):
     ref = posedot.estimate(t, p, q, window=0.05, mode="centered")
     got = np.array([m["omega"] for _, m in ok])
     assert np.abs(got - ref.omega[100:200]).max() <= 1e-9 * np.abs(ref.omega).max()
-    assert all(m["window"] == 0.05 for _, m in ok)
+    assert all(m["window"] == 0.05 and "seq" not in m for _, m in ok)  # not the live stream: no seq
     ok, err = get(client, f"posedot/a/estimate?t={float(t[150]) + 1e-4!r};window=0.2")
     assert len(ok) == 1 and ok[0][1]["t"] == t[150]
     ok, err = get(client, "posedot/a/estimate?window=-1")

@@ -104,12 +104,19 @@ def test_a_flood_of_distinct_keys_bounds_bodies_log_and_memory(lab):  # noqa: F8
 BODIES = ("norm", *(f"other{k}" for k in range(29)))
 
 
+def quiet_for(seconds: float, got: list) -> bool:
+    """Whether got stayed the same length for this long."""
+    n = len(got)
+    time.sleep(seconds)
+    return len(got) == n
+
+
 def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
     """A subscriber taking 20 ms a sample on posedot/**, and re-estimates of huge windows, beside a normal subscriber."""
     service, client = lab({"ESTIMATOR__MODES": '["causal"]', "HISTORY__MAX_REESTIMATE_WINDOW": "5", "OUTPUT__CONGESTION_CONTROL": "drop"})
     slow_session, normal_session, query_session = (zenoh.open(config(connect=service.test_endpoint)) for _ in range(3))
-    stop = threading.Event()
-    slow_got = []
+    stop, catch_up = threading.Event(), threading.Event()
+    slow_got = []  # (key, seq, t) of each state the slow subscriber took
     slow_sub = slow_session.declare_subscriber("posedot/**", zenoh.handlers.FifoChannel(16))
 
     def slow():
@@ -118,8 +125,10 @@ def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
             if sample is None:
                 time.sleep(0.001)
                 continue
-            slow_got.append(1)
-            time.sleep(0.02)
+            msg = msgpack.unpackb(sample.payload.to_bytes())
+            slow_got.append((str(sample.key_expr), msg["seq"], msg["t"]))
+            if not catch_up.is_set():
+                time.sleep(0.02)
 
     replies = []
 
@@ -144,8 +153,9 @@ def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
                            congestion_control=zenoh.CongestionControl.BLOCK)
             if i % 150 == 0:
                 t_ask = time.monotonic()
-                (_, status), = get(client, "posedot/@status")[0]
+                ok, err = get(client, "posedot/@status")
                 status_times.append(time.monotonic() - t_ask)
+                assert len(ok) == 1 and not err, (ok, err, status_times)
             while time.monotonic() - start < (i + 1) / 300.0:
                 time.sleep(0.0005)
         total = len(BODIES) * len(t)
@@ -157,6 +167,23 @@ def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
         assert sum(b["estimated"] for b in status["bodies"].values()) == total
         assert replies and all(not err for _, err in replies), replies[:3]
         assert len(slow_got) < len(BODIES) * len(t)  # the slow link was behind: it did not get everything in time
+        assert [m["seq"] for m in normal.messages("norm")] == list(range(len(normal.messages("norm"))))
+        # once it catches up, the slow link sees its gaps by seq (at the next state) and fetches them from the history
+        catch_up.set()
+        wait_for(lambda: quiet_for(1.0, slow_got), timeout=60, what="the slow subscriber drained")
+        client.put("mocap/norm/pose", msgpack.packb({"t": float(t[-1]) + 1.0, "p": [0.0, 0, 0], "q": [1.0, 0, 0, 0]}), encoding=MP)
+        wait_for(lambda: slow_got[-1][1] == len(t), what="the slow subscriber's next state")
+        last: dict = {}
+        for key, seq_b, t_b in slow_got:
+            seq_a, t_a = last.get(key, (seq_b - 1, None))
+            assert seq_b > seq_a, "seq goes up per body"
+            if seq_b > seq_a + 1 and t_a is not None:
+                break  # the first gap
+            last[key] = seq_b, t_b
+        else:
+            raise AssertionError(f"the slow subscriber lost nothing: {len(slow_got)} of {total}")
+        ok, err = get(query_session, f"{key}?_time=]{t_a!r}..{t_b!r}[")
+        assert not err and [m["seq"] for _, m in ok] == list(range(seq_a + 1, seq_b))
     finally:
         stop.set()
         for th in threads:

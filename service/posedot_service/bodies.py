@@ -96,6 +96,7 @@ class Bodies:
         self.received = np.zeros(cap, np.int64)
         self.estimated = np.zeros(cap, np.int64)
         self.published = np.zeros(cap, np.int64)  # estimates put, on the body's key or in a frame message
+        self._next_seq = {mode: np.zeros(cap, np.int64) for mode in settings.estimator.modes}  # per mode: each body's next state's seq
         self.queued_at = np.zeros(cap)  # arrival (wall time) of the body's last sample in this cycle
         self.latency_ms = np.full(cap, np.nan)  # of that sample, arrival to put
         self._rate_t0 = np.zeros(cap)
@@ -116,6 +117,21 @@ class Bodies:
     def live(self) -> list[Track]:
         return [t for t in self.by_slot if t is not None]
 
+    def sequence(self, mode: str, slots: np.ndarray) -> np.ndarray:
+        """Each estimate's seq: per body and mode, 0, 1, 2, ... in the order made (slots in time order per body)."""
+        counter = self._next_seq[mode]
+        if len(slots) == 1:
+            seq = counter[slots].copy()
+        else:
+            order = np.argsort(slots, kind="stable")
+            s = slots[order]
+            starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])
+            rank = np.arange(len(s)) - np.repeat(starts, np.diff(np.r_[starts, len(s)]))
+            seq = np.empty(len(slots), np.int64)
+            seq[order] = counter[s] + rank
+        counter += np.bincount(slots, minlength=len(counter))
+        return seq
+
     def idle(self, now: float, timeout: float) -> list[Track]:
         n = len(self.by_slot)
         return [self.by_slot[s] for s in np.flatnonzero(self.last_seen[:n] < now - timeout).tolist() if self.by_slot[s] is not None]
@@ -129,7 +145,8 @@ class Bodies:
         for key in [k for k, s in self.key_slot.items() if s == slot]:
             del self.key_slot[key]
         self._frame_layouts.clear()
-        for a in (self.received, self.estimated, self.published, self.queued_at, self._rate_count, self.rate_hz, self.last_seen):
+        for a in (self.received, self.estimated, self.published, self.queued_at, self._rate_count, self.rate_hz, self.last_seen,
+                  *self._next_seq.values()):
             a[slot] = 0
         self.latency_ms[slot] = np.nan
         self.slot_ns[slot] = -1

@@ -116,15 +116,16 @@ class StateOutputs:
             return False
         return True
 
-    def publish(self, mode: str, slots: np.ndarray, est: posedot.Estimates) -> bool:
-        """The puts of one engine push; counts what went out per body. Whether anything was put."""
+    def publish(self, mode: str, slots: np.ndarray, est: posedot.Estimates, seq: np.ndarray) -> bool:
+        """The puts of one engine push (seq: each estimate's, see Bodies.sequence); counts what went out per body.
+        Whether anything was put."""
         bodies = self.bodies
         own = self.matched[slots]
         framed = bodies.framed[slots] & self._frame_matched
         sent = own | framed
         if not sent.any():
             return False
-        parts, part = self._messages(est, slots, np.flatnonzero(sent))
+        parts, part = self._messages(est, slots, seq, np.flatnonzero(sent))
         stamp = self.session.new_timestamp if self._stamp else None
         mine = np.flatnonzero(own)
         if len(mine):
@@ -153,7 +154,7 @@ class StateOutputs:
                 else:
                     puts[b](flats[w][a:z], timestamp=stamp())
 
-    def _messages(self, est, slots, rows: np.ndarray):
+    def _messages(self, est, slots, seq, rows: np.ndarray):
         """rows' frame entries and messages: ([(flat, at)] per layout, see fastpack.pack_messages; part).
 
         Rows are packed in time order, so that a frame's entries are adjacent;
@@ -164,18 +165,18 @@ class StateOutputs:
         part = np.zeros(len(est), np.int64)
         if not bodies.any_imu:  # one layout for all
             if len(rows) == len(est) and len(est) > 1 and (est.t[1:] >= est.t[:-1]).all():
-                return [wire.pack_state_messages(est, rows, slots, b.table, b.name_at, b.tail_at)], part
+                return [wire.pack_state_messages(est, rows, slots, b.table, b.name_at, b.tail_at, seq=seq)], part
         with_imu = bodies.has_imu[slots[rows]]
         by_time = lambda idx: idx[np.argsort(est.t[idx], kind="stable")]  # noqa: E731
         out = []
         plain = rows[~with_imu]
         if len(plain):
-            out.append(wire.pack_state_messages(est, by_time(plain), slots, b.table, b.name_at, b.tail_at))
+            out.append(wire.pack_state_messages(est, by_time(plain), slots, b.table, b.name_at, b.tail_at, seq=seq))
         for slot in np.unique(slots[rows[with_imu]]).tolist():
             idx = rows[with_imu][slots[rows[with_imu]] == slot]
             sub = est.take(idx)
             flat, at = wire.pack_state_messages(sub, np.arange(len(idx)), slots[idx], b.table, b.name_at, b.tail_at,
-                                                bodies.by_slot[slot].imu.measure(sub))
+                                                bodies.by_slot[slot].imu.measure(sub), seq[idx])
             full = np.full((len(est), 3), -1, np.int64)
             full[idx] = at
             part[idx] = len(out)

@@ -31,7 +31,7 @@ def key_to_s(keys):
 def rows_to_estimates(keys, rows, estimator, mode) -> posedot.Estimates:
     window = math.nan if estimator.window is None else estimator.window
     return posedot.Estimates.from_rows(
-        keys, rows[:, N_OUT + 1 : N_OUT + 4], rows[:, N_OUT + 4 :], rows[:, :N_OUT], rows[:, N_OUT].astype(np.int64),
+        keys, rows[:, N_OUT + 1 : N_OUT + 4], rows[:, N_OUT + 4 : N_OUT + 8], rows[:, :N_OUT], rows[:, N_OUT].astype(np.int64),
         window, mode, estimator.window_samples or 0,
     )
 
@@ -208,7 +208,8 @@ class Queries:
         if kind == "state":
             est = rows_to_estimates(keys, rows, self.settings.estimator, extra)
             reading = track.imu.measure(est) if track.imu is not None else None
-            return [(out_key, payload) for payload in wire.pack_states_many(est, [track.tail] * len(est), reading)]
+            seq = rows[:, N_OUT + 8].astype(np.int64)
+            return [(out_key, payload) for payload in wire.pack_states_many(est, [track.tail] * len(est), reading, seq)]
         return self._reestimate(track, keys, rows, extra, opts, out_key)
 
     def _reestimate(self, track, keys, rows, imu, opts: QueryOptions, out_key: str) -> list:

@@ -258,12 +258,13 @@ class Service:
             return
         bodies = self.bodies
         bodies.estimated += np.bincount(slots, minlength=len(bodies.estimated))  # np.add.at costs ~9 µs a call
-        if self.outputs.publish(mode, slots, est):
+        seq = bodies.sequence(mode, slots)
+        if self.outputs.publish(mode, slots, est, seq):
             self._put_done = time.time()
         if self.ros is not None and mode == self.settings.estimator.modes[0]:
             self.ros.publish([bodies.by_slot[b] for b in slots.tolist()], est)
             self._put_done = time.time()
-        self.store.add_estimates(mode, slots, est)
+        self.store.add_estimates(mode, slots, est, seq)
 
     def _account(self, slots, t, P, Q, valid, codes) -> None:
         """Rejections per body and reason; the accepted poses (and dropouts) into the raw history."""

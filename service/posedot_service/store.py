@@ -14,7 +14,7 @@ from .history import Histories
 from .queries import QueryOptions, sample_margin
 from .timerange import TimeRange
 
-EST_WIDTH = N_OUT + 1 + 7  # solved row, n, p, q
+EST_WIDTH = N_OUT + 1 + 7 + 1  # solved row, n, p, q, seq
 POSE_WIDTH = 8  # p, q, present
 
 
@@ -37,14 +37,15 @@ class Store:
     def add_poses(self, slots, t, rows) -> None:
         self._pose_chunks.append((slots, t, rows))
 
-    def add_estimates(self, mode: str, slots, est: posedot.Estimates) -> None:
+    def add_estimates(self, mode: str, slots, est: posedot.Estimates, seq) -> None:
         table = np.empty((len(est), EST_WIDTH))  # built here, a little per cycle, so folds stay short
         for j, name in enumerate(OUTPUTS):
             table[:, 3 * j : 3 * j + 3] = getattr(est, name)
         table[:, OUT_VALID] = est.valid
         table[:, N_OUT] = est.n
         table[:, N_OUT + 1 : N_OUT + 4] = est.p
-        table[:, N_OUT + 4 :] = est.q
+        table[:, N_OUT + 4 : N_OUT + 8] = est.q
+        table[:, N_OUT + 8] = seq  # exact as a float below 2^53
         self._est_chunks.setdefault(mode, []).append((slots, est.t, table))
 
     def take_pending(self):

@@ -49,6 +49,7 @@ class StateMessage(BaseModel):
     sigma_a: list[float]
     sigma_alpha: list[float]
     n: int
+    seq: int | None = None  # per body and mode, from 0 when the body appeared; absent from re-estimates
     valid: bool
     window: float | None  # NaN (msgpack) or None (JSON) with a window of window_samples
     mode: str
@@ -160,8 +161,8 @@ def decode_frame(obj: Any) -> tuple[Any, list[tuple]]:
 _STATE_FIELDS = ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha")
 
 
-def state_dicts(body: str, est, imu=None, json_safe: bool = False) -> list[dict]:
-    """Every row of Estimates as a state message (NaN becomes null when json_safe)."""
+def state_dicts(body: str, est, imu=None, json_safe: bool = False, seq=None) -> list[dict]:
+    """Every row of Estimates as a state message (NaN becomes null when json_safe); seq[k], if given, is row k's."""
     cols = [getattr(est, f) for f in _STATE_FIELDS]
     if imu is not None:
         cols += [imu.accel, imu.gyro]
@@ -179,6 +180,8 @@ def state_dicts(body: str, est, imu=None, json_safe: bool = False) -> list[dict]
         for k, name in enumerate(names):
             msg[name] = row[edges[k] : edges[k + 1]]
         msg["n"] = ns[i]
+        if seq is not None:
+            msg["seq"] = int(seq[i])
         msg["valid"] = valid[i]
         msg["window"] = est.window if (math.isfinite(est.window) or not json_safe) else None  # NaN: a sample window
         msg["mode"] = est.mode
@@ -211,13 +214,13 @@ def body_entry(body: str) -> bytes:
     return _key("body") + _str(body)
 
 
-def _layout(ns: bool, mode: str, with_imu: bool):
+def _layout(ns: bool, mode: str, with_imu: bool, with_seq: bool = False):
     """A state message's bytes, less its last entry (body), with blanks for the numbers.
 
     Returns (template, float offsets, int offsets, valid offset). The body
     comes last so that every body shares one layout.
     """
-    key = (ns, mode, with_imu)
+    key = (ns, mode, with_imu, with_seq)
     if key in _LAYOUTS:
         return _LAYOUTS[key]
     parts: list[bytes] = []
@@ -240,7 +243,7 @@ def _layout(ns: bool, mode: str, with_imu: bool):
         ints.append(size)
         add(b"\x00" * 8)
 
-    entries = 18 + (1 if with_imu else 0)
+    entries = 18 + (1 if with_imu else 0) + (1 if with_seq else 0)
     add(b"\xde" + entries.to_bytes(2, "big"))
     add(_key("t_ns" if ns else "t"))
     add_int() if ns else add_float()
@@ -252,6 +255,9 @@ def _layout(ns: bool, mode: str, with_imu: bool):
             add_float()
     add(_key("n"))
     add_int()
+    if with_seq:
+        add(_key("seq"))
+        add_int()
     add(_key("valid"))
     valid_at = size
     add(b"\xc3")
@@ -270,33 +276,33 @@ def _layout(ns: bool, mode: str, with_imu: bool):
 
 
 
-def _state_numbers(est, imu):
+def _state_numbers(est, imu, seq):
     m = len(est)
     ns = est.t.dtype.kind in "iu"
-    layout = _layout(ns, est.mode, imu is not None)
+    layout = _layout(ns, est.mode, imu is not None, seq is not None)
     cols = [] if ns else [est.t[:, None].astype(np.float64)]
     cols += [getattr(est, f) for f in _STATE_FIELDS]
     cols.append(np.full((m, 1), est.window))
     if imu is not None:
         cols += [imu.accel, imu.gyro]
     floats = np.concatenate(cols, axis=1)
-    ints = np.stack(([est.t] if ns else []) + [est.n], axis=1)
+    ints = np.stack(([est.t] if ns else []) + [est.n] + ([] if seq is None else [np.asarray(seq, np.int64)]), axis=1)
     return layout, floats, ints
 
 
-def pack_state_rows(est, imu=None) -> np.ndarray:
+def pack_state_rows(est, imu=None, seq=None) -> np.ndarray:
     """(rows, bytes) uint8: each row's state message up to, not including, its body entry."""
-    (template, f_off, i_off, valid_at), floats, ints = _state_numbers(est, imu)
+    (template, f_off, i_off, valid_at), floats, ints = _state_numbers(est, imu, seq)
     return fastpack.pack_rows(template, f_off, i_off, valid_at, floats, ints, est.valid)
 
 
-def pack_state_messages(est, order, slots, table, name_at, tail_at, imu=None):
+def pack_state_messages(est, order, slots, table, name_at, tail_at, imu=None, seq=None):
     """Frame entries and whole state messages of rows in order: see fastpack.pack_messages."""
-    (template, f_off, i_off, valid_at), floats, ints = _state_numbers(est, imu)
+    (template, f_off, i_off, valid_at), floats, ints = _state_numbers(est, imu, seq)
     return fastpack.pack_messages(template, f_off, i_off, valid_at, floats, ints, est.valid, order, slots, table, name_at, tail_at)
 
 
-def pack_states_many(est, tails: list[bytes], imu=None) -> list[bytes]:
+def pack_states_many(est, tails: list[bytes], imu=None, seq=None) -> list[bytes]:
     """Every row of Estimates as a msgpack state message, encoded for the whole batch at once.
 
     tails[k] is row k's body entry (body_entry(name)), so that rows of many
@@ -307,7 +313,7 @@ def pack_states_many(est, tails: list[bytes], imu=None) -> list[bytes]:
     m = len(est)
     if m == 0:
         return []
-    buf = pack_state_rows(est, imu)
+    buf = pack_state_rows(est, imu, seq)
     data = buf.tobytes()
     size = buf.shape[1]
     return [data[k * size : (k + 1) * size] + tails[k] for k in range(m)]
