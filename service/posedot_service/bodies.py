@@ -7,6 +7,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 import posedot
 
@@ -73,6 +74,14 @@ def name_problem(name, max_length: int) -> str | None:
     return None
 
 
+@njit(cache=True)
+def number_per_slot(slots, counter, out):
+    """out[i]: how many of slots[i]'s estimates came before (counter, updated in place)."""
+    for i in range(len(slots)):
+        out[i] = counter[slots[i]]
+        counter[slots[i]] += 1
+
+
 class Bodies:
     """Every body's track and per-slot statistics, in arrays: a frame updates all its bodies at once.
 
@@ -119,17 +128,8 @@ class Bodies:
 
     def sequence(self, mode: str, slots: np.ndarray) -> np.ndarray:
         """Each estimate's seq: per body and mode, 0, 1, 2, ... in the order made (slots in time order per body)."""
-        counter = self._next_seq[mode]
-        if len(slots) == 1:
-            seq = counter[slots].copy()
-        else:
-            order = np.argsort(slots, kind="stable")
-            s = slots[order]
-            starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])
-            rank = np.arange(len(s)) - np.repeat(starts, np.diff(np.r_[starts, len(s)]))
-            seq = np.empty(len(slots), np.int64)
-            seq[order] = counter[s] + rank
-        counter += np.bincount(slots, minlength=len(counter))
+        seq = np.empty(len(slots), np.int64)
+        number_per_slot(np.asarray(slots, np.int64), self._next_seq[mode], seq)
         return seq
 
     def idle(self, now: float, timeout: float) -> list[Track]:

@@ -21,6 +21,7 @@ from .timerange import TimeRange, parse_range, parse_time
 log = logging.getLogger("posedot.service")
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 _JSON = zenoh.Encoding.APPLICATION_JSON
+MAX_WAITING = 64  # queries waiting for a thread; past that, a reply_err
 
 
 def key_to_s(keys):
@@ -99,24 +100,24 @@ class Queries:
     so); @status is answered in the callback itself, so no query load delays it.
     """
 
-    def __init__(self, settings: Settings, bodies, store, lock, status, beat=lambda name: None):
+    def __init__(self, settings: Settings, bodies, store, lock, status, watchdog=None):
         self.settings = settings
         self.prefix = settings.output.prefix
         self.bodies = bodies
         self.store = store
         self._lock = lock  # the service's: bodies and the store's chunks
         self._status = status  # (since, lock_timeout) -> the @status reply
-        self._beat = beat
-        self._queue: queue.Queue = queue.Queue(maxsize=64)
+        self._watchdog = watchdog  # told of each thread's progress, and of its waits for work
+        self._queue: queue.Queue = queue.Queue()  # bounded in on_query; None wakes a thread to stop
 
     def has_work(self) -> bool:
         return not self._queue.empty()
 
     def on_query(self, query: zenoh.Query) -> None:
-        try:
-            self._queue.put_nowait(query)
-        except queue.Full:
-            query.reply_err("posedot: too many queries in progress (64 waiting), try again")
+        if self._queue.qsize() >= MAX_WAITING:
+            query.reply_err(f"posedot: too many queries in progress ({MAX_WAITING} waiting), try again")
+            return
+        self._queue.put(query)
 
     def on_status(self, query: zenoh.Query) -> None:
         """@status, in zenoh's callback: within 100 ms even while the worker holds the lock (then marked busy)."""
@@ -134,14 +135,26 @@ class Queries:
             log.exception("@status failed")
             query.reply_err(f"posedot: internal error answering @status: {exc}")
 
+    def wake(self) -> None:
+        """Wakes the threads blocked in run(), one after another, so that they see running cleared."""
+        self._queue.put(None)
+
     def run(self, running, name: str = "query") -> None:
-        """Answers until running is cleared, then refuses what is left."""
-        while running.is_set():
-            self._beat(name)
-            try:
-                query = self._queue.get(timeout=0.05)
-            except queue.Empty:
-                continue
+        """Answers until running is cleared (and wake() called), then refuses what is left.
+
+        Blocks while there is nothing to answer: a timed wait would take the GIL from
+        the busy worker every time it expires. Idle, it has no work, so the watchdog expects no beat.
+        """
+        dog = self._watchdog
+        while True:
+            if dog is not None:
+                dog.waiting(name)
+            query = self._queue.get()
+            if dog is not None:
+                dog.beat(name)
+            if query is None or not running.is_set():
+                self._refuse_rest(query)
+                return
             try:
                 self._reply(query)
             except Exception as exc:  # noqa: BLE001 - a bad query must not stop the service
@@ -149,11 +162,18 @@ class Queries:
                 query.reply_err(f"posedot: internal error answering {query.selector}: {exc}")
             finally:
                 query.drop()
+
+    def _refuse_rest(self, query) -> None:
+        """Stopping: this query (if any) and every one waiting get a reply_err; then the next thread is woken to stop."""
         while True:
+            if query is not None:
+                query.reply_err("posedot: shutting down")
+                query.drop()
             try:
-                self._queue.get_nowait().reply_err("posedot: shutting down")
+                query = self._queue.get_nowait()
             except queue.Empty:
                 break
+        self._queue.put(None)
 
     def _reply(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)

@@ -58,7 +58,7 @@ class Service:
         self.ros: Ros2Output | None = None
         self.store = Store(s.history)
         self.watchdog = Watchdog(s.watchdog.stall_timeout, self._fail)
-        self.queries = Queries(s, self.bodies, self.store, self.lock, self.status, self.watchdog.beat)
+        self.queries = Queries(s, self.bodies, self.store, self.lock, self.status, self.watchdog)
         self.on_failure = None  # called with the reason once the service is unhealthy (posedot serve exits then)
         self.latency: deque = deque(maxlen=100_000)  # seconds from a sample's arrival to the last put of the cycle that took it
         self.arrival: deque = deque(maxlen=100_000)  # each of those samples' arrival (wall time)
@@ -112,6 +112,7 @@ class Service:
             d.undeclare()
         self._subscribers.clear()
         self._running.clear()
+        self.queries.wake()
         for th in self._threads:
             th.join()
         with self.lock:

@@ -8,7 +8,7 @@ import posedot
 from posedot.multistream import PARALLEL_ROWS, MultiStreamingEstimator
 
 from . import fastwire, wire
-from .bodies import SlotBytes
+from .bodies import SlotBytes, number_per_slot
 
 
 def warm_up() -> None:
@@ -24,8 +24,10 @@ def warm_up() -> None:
             # the argument types of the service's own calls (a writable table), or numba loads another signature later
             names = SlotBytes(1)
             names.add(0, wire.name_bytes("w"), wire.body_entry("w"))
-            wire.pack_state_messages(est, np.arange(len(est)), np.zeros(len(est), np.int64), names.table, names.name_at, names.tail_at)
+            wire.pack_state_messages(est, np.arange(len(est)), np.zeros(len(est), np.int64), names.table, names.name_at, names.tail_at,
+                                     seq=np.arange(len(est)))
             posedot.estimate(keys, p, q, mode=mode)
+    number_per_slot(np.zeros(2, np.int64), np.zeros(1, np.int64), np.empty(2, np.int64))
     n = PARALLEL_ROWS + 8  # a big cycle's parallel window solves (one signature for both time types), numba's threads
     MultiStreamingEstimator(1, window=0.1, mode="causal", capacity=256).push(np.zeros(n, np.int64), np.arange(n) / 1000.0, np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)))
     fastwire.parse_frame(wire.dumps({"t": 0.0, "bodies": {"w": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}}}))

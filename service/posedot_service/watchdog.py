@@ -31,11 +31,18 @@ class Watchdog:
     def beat(self, name: str) -> None:
         self._beats[name] = time.monotonic()
 
+    def waiting(self, name: str) -> None:
+        """The thread blocks for its next piece of work: not stalled, however long that takes."""
+        self._beats[name] = None
+
     def check(self, now: float) -> str | None:
         for name, (thread, has_work) in self._watched.items():
             if not thread.is_alive():
                 return f"thread {name} died"
-            idle = now - self._beats[name]
+            beat = self._beats[name]
+            if beat is None:
+                continue
+            idle = now - beat
             if idle > self.stall_timeout and has_work():
                 return f"thread {name} made no progress for {idle:.1f} s with work waiting"
         return None

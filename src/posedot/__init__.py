@@ -6,10 +6,15 @@ scalar first [w, x, y, z], rotating body -> world
 capture time, float seconds or int64 nanoseconds, on any epoch.
 """
 
+from importlib import metadata as _metadata
+
 from .batch import Estimates, estimate
 from .errors import InvalidPose
 from .imu import ImuReading, VirtualImu
 from .streaming import Rejection, StreamingEstimator, StreamUpdate
 
 __all__ = ["Estimates", "ImuReading", "InvalidPose", "VirtualImu", "Rejection", "StreamingEstimator", "StreamUpdate", "estimate"]
-__version__ = "0.1.0"
+try:  # the one version is pyproject's, read from the installed package's metadata
+    __version__ = _metadata.version("posedot")
+except _metadata.PackageNotFoundError:  # a source tree on sys.path, not installed
+    __version__ = "0+unknown"

@@ -16,6 +16,7 @@ class GyroComparison:
     rms: float  # RMS error over all three axes, rad/s
     rms_axis: np.ndarray  # (3,)
     bias: np.ndarray  # (3,) median(gyro - omega), removed before the RMS
+    coverage: float  # fraction of the per-axis residuals (bias removed) within ±2 sigma_omega
 
 
 def interior(est: Estimates, max_gap: float | None = None) -> np.ndarray:
@@ -37,9 +38,15 @@ def interior(est: Estimates, max_gap: float | None = None) -> np.ndarray:
 
 
 def compare_gyro(est: Estimates, gyro: np.ndarray, mask: np.ndarray | None = None) -> GyroComparison:
-    """RMS of omega against a gyroscope in the same frame, after removing the gyro's median bias."""
+    """RMS of omega against a gyroscope in the same frame, after removing the gyro's median bias.
+
+    With no sample to compare, samples is 0 and the figures are NaN.
+    """
     use = interior(est) if mask is None else mask
     use = use & np.isfinite(gyro).all(axis=1)
+    if not use.any():
+        nan3 = np.full(3, np.nan)
+        return GyroComparison(est.window, 0, np.nan, nan3, nan3, np.nan)
     diff = gyro[use] - est.omega[use]
     bias = np.median(diff, axis=0)
     err = diff - bias
@@ -49,4 +56,5 @@ def compare_gyro(est: Estimates, gyro: np.ndarray, mask: np.ndarray | None = Non
         rms=float(np.sqrt(np.mean(err**2))),
         rms_axis=np.sqrt(np.mean(err**2, axis=0)),
         bias=bias,
+        coverage=float(np.mean(np.abs(err) <= 2 * est.sigma_omega[use])),
     )

@@ -66,7 +66,7 @@ def read_bag(path, topic: str | None, frame: str | None = None) -> PoseTable:
     n = len(stamps)
     spec = Spec("t_ns", 0, [], ["px", "py", "pz", "qw", "qx", "qy", "qz"], [], [], 0)
     lines = list(range(n))  # "line" k is the k-th message, in stamp order
-    return finish(path, spec, [str(s) for s in stamps], stamps, poses, [True] * n, [[] for _ in range(n)], {}, lines, "wxyz", "skip")
+    return finish(path, spec, [str(s) for s in stamps], stamps, poses, [True] * n, [[] for _ in range(n)], {}, lines, "skip")
 
 
 def _poses_of(msg, msgtype: str):

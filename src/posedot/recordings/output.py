@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,10 @@ def output_columns(time_column: str, with_imu: bool) -> list[str]:
 
 
 def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading | None = None) -> None:
-    """One row per input row: time as written, valid, n, the estimates, sigma, and the IMU if given."""
+    """One row per input row: time as written, valid, n, the estimates, sigma, and the IMU if given.
+
+    path is a file name or an open text stream (sys.stdout).
+    """
     blocks = [est.valid[:, None].astype(float), est.n[:, None].astype(float)]
     blocks += [getattr(est, k) for k in ("v", "omega", "a", "alpha", "v_world", "a_world")]
     blocks += [getattr(est, "sigma_" + k) for k in ("v", "omega", "a", "alpha")]
@@ -31,9 +35,11 @@ def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading 
         blocks += [imu.accel, imu.gyro]
     values = np.concatenate(blocks, axis=1)
     fmt = ["%d", "%d"] + ["%.10g"] * (values.shape[1] - 2)
-    header = ",".join(output_columns(table.time_column, imu is not None))
+    header = ",".join(output_columns(table.time_name, imu is not None))
     chunk = 20000
-    with open(path, "w", newline="") as fh, progress(len(values), Path(path).name) as bar:
+    to_stream = hasattr(path, "write")  # a text stream such as sys.stdout: written, not closed
+    with (nullcontext(path) if to_stream else open(path, "w", newline="")) as fh, \
+            progress(len(values), "estimates" if to_stream else Path(path).name) as bar:
         bar.unit, bar.unit_scale = "row", False
         fh.write(header + "\n")
         for a in range(0, len(values), chunk):

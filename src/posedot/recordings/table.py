@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..validation import pose_problems, problem_message, to_wxyz
+from ..validation import pose_problems, problem_message
 
 POSE_COLUMNS = ("px", "py", "pz", "qw", "qx", "qy", "qz")
 MISSING = {"", "nan", "-nan", "+nan"}
@@ -36,6 +36,10 @@ class PoseTable:
     skipped: np.ndarray  # bool: malformed or invalid row skipped under on_error="skip"
     problems: list[str]  # one message per skipped row
     extra: dict[str, np.ndarray]  # the extra_columns asked for, as floats (NaN where empty)
+    time_name: str = ""  # the output's name for the time column, whose text is t_text: t, t_ns, t_ms, ...
+
+    def __post_init__(self):
+        self.time_name = self.time_name or self.time_column
 
 
 def progress(total: int, desc: str):
@@ -75,8 +79,11 @@ class open_text:
         return False
 
 
-def parse_rows(path, rows, spec: Spec, bar, quat_order: str, on_error: str) -> PoseTable:
-    """Rows (line number, fields) of any format -> PoseTable, with the checks of read_pose_csv."""
+def parse_rows(path, rows, spec: Spec, bar, on_error: str) -> PoseTable:
+    """Rows (line number, fields) of any format -> PoseTable, with the checks of read_pose_csv.
+
+    spec.pose_index names the fields of px, py, pz, qw, qx, qy, qz: the reader has put them in that order.
+    """
     if on_error not in ("raise", "skip"):
         raise ValueError(f"on_error must be 'raise' or 'skip', not {on_error!r}")
     ns = spec.time_column == "t_ns"
@@ -124,16 +131,16 @@ def parse_rows(path, rows, spec: Spec, bar, quat_order: str, on_error: str) -> P
         except ValueError:
             name, text = next((n, f) for n, f in zip(spec.pose_names, fields) if not is_float(f))
             bad[k] = f"line {line}: column {name}: {text!r} is not a number"
-    return finish(path, spec, t_text, t_vals, poses, present, extra_vals, bad, lines, quat_order, on_error)
+    return finish(path, spec, t_text, t_vals, poses, present, extra_vals, bad, lines, on_error)
 
 
-def finish(path, spec, t_text, t_vals, poses, present, extra_vals, bad, lines, quat_order, on_error) -> PoseTable:
+def finish(path, spec, t_text, t_vals, poses, present, extra_vals, bad, lines, on_error) -> PoseTable:
     ns = spec.time_column == "t_ns"
     time_column = spec.time_column
     n = len(t_text)
     t = np.array(t_vals, dtype=np.int64 if ns else np.float64)
     x = np.array(poses, dtype=np.float64).reshape(n, 7)
-    p, q = x[:, :3], to_wxyz(x[:, 3:], quat_order)
+    p, q = x[:, :3], x[:, 3:]
     present_a = np.array(present, dtype=bool)
     reason, norm = pose_problems(p, q, present_a)
     for k in np.flatnonzero(reason != ""):

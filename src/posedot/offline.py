@@ -1,0 +1,159 @@
+"""The offline commands: estimate a recording, compare it with its gyroscope, plot the result.
+
+Each checks what it will write before the work, reads the recording in SI units
+(recordings.read_poses), and says why, with a non-zero exit, when the result
+would not be a measurement: nothing (or too little) estimated, a bad file.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+EXIT_BAD_INPUT = 2  # the file, a flag or a setting is wrong: nothing was done
+EXIT_TOO_FEW = 3  # read fine, but too few rows could be estimated to call it a result
+
+
+class CommandError(Exception):
+    """A one-line failure of a command: its message and exit code."""
+
+    def __init__(self, message: str, code: int = EXIT_BAD_INPUT):
+        super().__init__(message)
+        self.code = code
+
+
+def check_output(path: str, suffixes: tuple[str, ...], stdout_ok: bool = True) -> None:
+    """Refuse, before any work, an output that cannot be written: an unknown extension or a missing folder."""
+    if path == "-" and stdout_ok:
+        return
+    out = Path(path)
+    if out.suffix.lower() not in suffixes:
+        other = " (or - for standard output)" if stdout_ok else ""
+        raise CommandError(f"-o {path}: unknown extension {out.suffix or '(none)'!r}; write {', '.join(suffixes)}{other}")
+    folder = out.parent
+    if not folder.is_dir():
+        raise CommandError(f"-o {path}: folder {folder} does not exist")
+
+
+def read_for_estimate(args, extra_columns=()):
+    """The recording as arrays estimate() takes: (table, kept rows, t, p, q, present); CommandError if unreadable."""
+    from .recordings import CsvError, implausible, read_poses
+
+    try:
+        table = read_poses(
+            args.input, format=args.format, quat_order=args.quat_order, on_error=getattr(args, "on_error", "raise"),
+            extra_columns=extra_columns, topic=getattr(args, "topic", None), frame=getattr(args, "frame", None),
+            columns=args.columns, position_unit=args.position_unit, time_unit=args.time_unit,
+        )
+    except (CsvError, ValueError, OSError) as exc:
+        raise CommandError(str(exc)) from None
+    for warning in implausible(table):
+        print(f"posedot {args.command}: warning: {args.input}: {warning}", file=sys.stderr)
+    kept = np.flatnonzero(~table.skipped)
+    present = table.present[kept]
+    p = np.where(present[:, None], table.p[kept], 0.0)
+    q = np.where(present[:, None], table.q[kept], [1.0, 0.0, 0.0, 0.0])
+    return table, kept, table.t[kept], p, q, present
+
+
+def too_few(args, table, est, present, kept) -> str | None:
+    """Why the estimates are too few to be a result (under --min-estimated of the rows), or None."""
+    from .diagnose import median_period, smallest_window
+
+    n = len(table.t_text)
+    done = int(est.valid.sum())
+    if n and done >= args.min_estimated * n and done > 0:
+        return None
+    skipped, dropouts = int(table.skipped.sum()), int((~table.present & ~table.skipped).sum())
+    short = int((present & (est.n < 3)).sum())
+    degenerate = int((present & (est.n >= 3) & ~est.valid).sum())
+    why = [f"{k} {what}" for k, what in ((skipped, "skipped as malformed"), (dropouts, "dropouts"),
+                                          (short, "with fewer than 3 samples in their window"), (degenerate, "with a degenerate window"))
+           if k]
+    msg = f"{args.input}: {done} of {n} rows estimated, under --min-estimated {args.min_estimated:g}"
+    msg += f" ({'; '.join(why)})" if why else ""
+    period = median_period(est.t, present)
+    if period > 0:
+        msg += f". The median rate is {1 / period:.4g} Hz ({period:.3g} s a sample)"
+        if short and args.window_samples is None:
+            best = smallest_window(est.t, present, args.mode)
+            used = est.window
+            msg += f"; a window of {used:g} s holds too few" + (f"; the smallest that estimates most rows is {best:g} s: try --window {best:g}"
+                                                               if best is not None else "")
+    return msg + ". Nothing written."
+
+
+def cmd_estimate(args) -> int:
+    from . import VirtualImu, estimate
+    from .batch import Estimates
+    from .recordings import write_estimates_csv
+
+    check_output(args.output, (".csv",))
+    imu = None
+    if args.imu_lever_arm is not None or args.imu_orientation is not None:
+        imu = VirtualImu(lever_arm=args.imu_lever_arm or (0, 0, 0), orientation=args.imu_orientation or (1, 0, 0, 0))
+    table, kept, t, p, q, present = read_for_estimate(args)
+    try:
+        est = estimate(t, p, q, window=args.window, window_samples=args.window_samples, mode=args.mode, valid=present)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+    reason = too_few(args, table, est, present, kept)
+    if reason is not None:
+        raise CommandError(reason, EXIT_TOO_FEW)
+    full = Estimates.empty(len(table.t_text), est.window, est.mode, window_samples=est.window_samples)
+    for name in ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha", "n", "valid"):
+        getattr(full, name)[kept] = getattr(est, name)
+    write_estimates_csv(sys.stdout if args.output == "-" else args.output, table, full, imu.measure(full) if imu else None)
+    n = len(table.t_text)
+    dropouts = int((~table.present & ~table.skipped).sum())
+    where = "standard output" if args.output == "-" else args.output
+    print(f"posedot estimate: {n} rows, {int(full.valid.sum())} estimated, {dropouts} dropouts, "
+          f"{int(table.skipped.sum())} skipped -> {where}", file=sys.stderr)
+    for msg in table.problems[:5]:
+        print(f"  skipped {msg}", file=sys.stderr)
+    if len(table.problems) > 5:
+        print(f"  ... and {len(table.problems) - 5} more", file=sys.stderr)
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from . import estimate
+    from .compare import compare_gyro
+
+    table, kept, t, p, q, present = read_for_estimate(args, extra_columns=args.gyro_columns)
+    gyro = np.stack([table.extra[c][kept] for c in args.gyro_columns], axis=1)
+    print(f"{args.input}: omega vs gyroscope ({','.join(args.gyro_columns)}), bias removed as the median difference, segment ends excluded")
+    print(f"  {'window s':>9} {'samples':>8} {'RMS rad/s':>10} {'in ±2σ':>7}   per axis x, y, z          bias x, y, z")
+    for w in args.window:
+        est = estimate(t, p, q, window=w, mode=args.mode, valid=present)
+        c = compare_gyro(est, gyro)
+        if c.samples == 0:
+            raise CommandError(f"{args.input}: no sample could be compared at window {w:g} s (no valid estimate beside a gyroscope reading)",
+                               EXIT_TOO_FEW)
+        axes = ", ".join(f"{v:.3f}" for v in c.rms_axis)
+        bias = ", ".join(f"{v:+.4f}" for v in c.bias)
+        print(f"  {w:>9g} {c.samples:>8d} {c.rms:>10.3f} {100 * c.coverage:>6.1f}%   {axes:<24}  {bias}")
+    print("  in ±2σ: residuals inside twice posedot's σ. σ is the fit's statistical error under white noise, not the error "
+          "against an IMU (lag, correlated noise and model bias are not in it): see the README's common mistakes")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    check_output(args.output, (".png", ".svg", ".pdf"), stdout_ok=False)
+    try:
+        from .plot import plot
+    except ImportError:
+        raise CommandError("needs matplotlib: pip install 'posedot[plot]'") from None
+    try:
+        figures = plot(args.result, args.output, args.reference)
+    except ImportError:
+        raise CommandError("needs matplotlib: pip install 'posedot[plot]'") from None
+    except (OSError, ValueError, StopIteration) as exc:
+        raise CommandError(f"{args.result}: {exc}" if str(exc) else f"{args.result}: nothing to plot") from None
+    for title, f in figures.items():
+        rms = ", ".join(f"{a} {v:.4f}" for a, v in zip("xyz", f["rms"]))
+        print(f"{title}: RMS error per axis (median bias removed, {f['samples']} samples): {rms}")
+    print(f"posedot plot: wrote {args.output}", file=sys.stderr)
+    return 0
