@@ -64,10 +64,10 @@ def test_ns_times_xyzw_and_causal(tmp_path):
     src = tmp_path / "in.csv"
     write_poses(src, [str(v) for v in t_ns], tr["p"], tr["q"][:, [1, 2, 3, 0]], header=("t_ns", "px", "py", "pz", "qx", "qy", "qz", "qw"), extra=["note"])
     out = tmp_path / "out.csv"
-    # the columns are named for what they hold; --quat-order says the values' order is x,y,z,w
+    # columns named wrongly (x, y, z, w values under qw, qx, qy, qz): --columns says which holds what
     src2 = tmp_path / "in2.csv"
     write_poses(src2, [str(v) for v in t_ns], tr["p"], tr["q"][:, [1, 2, 3, 0]], header=("t_ns", "px", "py", "pz", "qw", "qx", "qy", "qz"))
-    run("estimate", src2, "-o", out, "--quat-order", "xyzw", "--mode", "causal", "--window", "0.05")
+    run("estimate", src2, "-o", out, "--columns", "qx=qw,qy=qx,qz=qy,qw=qz", "--mode", "causal", "--window", "0.05")
     header, rows = read(out)
     assert header[0] == "t_ns" and [int(r[0]) for r in rows] == t_ns.tolist()
     est = posedot.estimate(t_ns, tr["p"], tr["q"], window=0.05, mode="causal")

@@ -29,7 +29,7 @@ def test_plot_with_reference_prints_the_gyroscope_rms(tmp_path):
     rms = [float(v.split()[1]) for v in gyro.split(": ")[-1].split(", ")]
     # the same numbers posedot compare gives (per axis, bias removed), to the segment ends it skips
     line = [ln for ln in run("compare", DATA / "broad_15_excerpt.csv", "--window", "0.02").stdout.splitlines() if ln.strip().startswith("0.02")][0]
-    ref = [float(v.strip(",")) for v in line.split()[3:6]]
+    ref = [float(v.strip(",")) for v in line.split()[4:7]]  # window, samples, RMS, in ±2σ, then per axis
     assert rms == pytest.approx(ref, abs=0.005)
     assert any(ln.startswith("accelerometer vs virtual IMU") for ln in proc.stdout.splitlines())
 
@@ -71,3 +71,29 @@ def test_each_panel_draws_the_estimates_and_their_bands(tmp_path):
     gyro_title = axes[len(QUANTITIES)].get_title()
     rms = figures["gyroscope vs ω"]["rms"]
     assert gyro_title.startswith("gyroscope vs ω") and f"x {rms[0]:.3f}" in gyro_title
+
+
+def test_a_reference_on_other_timestamps_is_associated_by_time(tmp_path):
+    """A reference whose clock is 0.5 ms off (no timestamp in common): interpolated, shifted back by --t-offset, or by auto."""
+    from posedot.plot import draw
+
+    result = tmp_path / "r.csv"
+    run("estimate", DATA / "broad_07_excerpt.csv", "-o", result, "--window", "0.02")
+    header, *rows = (line.split(",") for line in (DATA / "broad_07_excerpt.csv").read_text().splitlines())
+    shifted = tmp_path / "ref.csv"
+    with open(shifted, "w") as fh:
+        fh.write(",".join(header) + "\n")
+        for r in rows:
+            fh.write(",".join([repr(float(r[0]) + 0.0005), *r[1:]]) + "\n")
+    title = "gyroscope vs ω"
+    _, same = draw(result, DATA / "broad_07_excerpt.csv", t_offset=0.0)
+    _, back = draw(result, shifted, t_offset=-0.0005)
+    np.testing.assert_allclose(back[title]["rms"], same[title]["rms"], rtol=1e-6)  # the same samples, interpolated at ~1e-14 s
+    assert back[title]["samples"] == same[title]["samples"]
+    _, auto = draw(result, shifted)  # auto: the IMU's own lag (~4.3 ms) plus the 0.5 ms
+    assert auto[title]["offset_estimated"] and -7e-3 < auto[title]["offset"] < -3e-3
+    assert auto[title]["rms"].mean() < 0.5 * back[title]["rms"].mean()
+    proc = run("plot", result, "--reference", shifted, "-o", tmp_path / "f.png")
+    assert "reference times shifted by" in proc.stdout and "estimated from |ω| against |gyro|" in proc.stdout
+    with pytest.raises(ValueError, match="no reference sample within --t-max-diff"):
+        draw(result, shifted, t_offset=1000.0)

@@ -118,6 +118,26 @@ def test_batches_frames_ns_and_xyzw(lab):
     _check_against_batch(out.messages("f2"), t, p + 1, q, 0.1, "causal")
 
 
+def test_input_units_mm_and_ms_on_every_path(lab):
+    """[input] position_unit = mm, time_unit = ms: per-pose msgpack, JSON and frames, estimated as the SI poses."""
+    service, client = lab({"INPUT__POSITION_UNIT": "mm", "INPUT__TIME_UNIT": "ms", "INPUT__QUAT_ORDER": "xyzw", "ESTIMATOR__MODES": '["causal"]'})
+    out = Collector(client, "posedot/*/state")
+    settle(client)
+    t, p, q = _poses(n=200)
+    t_ms, p_mm, xyzw = (t - 1_700_000_000.0) * 1e3, p * 1e3, q[:, [1, 2, 3, 0]]
+    for i in range(len(t)):
+        pose = {"t": float(t_ms[i]), "p": p_mm[i].tolist(), "q": xyzw[i].tolist()}
+        client.put("mocap/fast/pose", msgpack.packb(pose), encoding=MP)
+        client.put("mocap/generic/pose", json.dumps(pose), encoding=JS)
+        client.put("mocap/frame", msgpack.packb({"t": float(t_ms[i]), "bodies": {"framed": {"p": pose["p"], "q": pose["q"]}}}), encoding=MP)
+    wait_for(lambda: all(len(out.messages(b)) == len(t) for b in ("fast", "generic", "framed")), what="estimates")
+    for body in ("fast", "generic", "framed"):  # states carry t in seconds and p in metres
+        _check_against_batch(out.messages(body), t_ms * 1e-3, p_mm * 1e-3, q, 0.1, "causal")
+    (_, status), = get(client, "posedot/@status")[0]
+    assert {k: status["config"][k] for k in ("quat_order", "position_unit", "time_unit")} == {"quat_order": "xyzw", "position_unit": "mm",
+                                                                                             "time_unit": "ms"}
+
+
 def test_bad_input_is_counted_and_loses_no_valid_sample(lab):
     service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
     out = Collector(client, "posedot/*/state")

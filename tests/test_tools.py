@@ -5,6 +5,7 @@ import io
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ import posedot
 from posedot.compare import compare_gyro, interior
 from posedot.recordings import read_pose_csv
 from posedot_service import Service, load_settings
+from posedot_service.tools import watch
 
 from zenoh_helpers import Collector, config, endpoint, free_port, settle, wait_for
 
@@ -67,7 +69,7 @@ def test_replay_broad_through_the_live_service_and_check_the_virtual_gyroscope(l
     rms = compare_gyro(live_est, real, interior(est)).rms
     assert rms == pytest.approx(compare_gyro(est, real).rms, rel=1e-9)
     # and the figure `posedot compare` prints for this excerpt at the same window (3 decimals)
-    line = [ln for ln in cli("compare", DATA / "broad_15_excerpt.csv", "--window", "0.1").stdout.splitlines() if ln.strip().startswith("0.1 ")][0]
+    line = [ln for ln in cli("compare", DATA / "broad_15_excerpt.csv", "--window", "0.1", "--t-offset", "0").stdout.splitlines() if ln.strip().startswith("0.1 ")][0]
     assert rms == pytest.approx(float(line.split()[2]), abs=5e-4)
 
 
@@ -114,6 +116,72 @@ def test_watch_shows_a_row_per_body(live):
     last = proc.stdout.split("posedot watch")[-1].splitlines()
     rows = [ln for ln in last if ln.startswith("body0")]
     assert [r.split()[0] for r in rows] == ["body000", "body001"]
-    rate, speed, spin, latency = (float(v) for v in rows[0].split()[2:6])
-    assert rate > 0 and speed > 0 and spin > 0 and latency >= 0  # a rate's size is a benchmark's business
-    assert "latency ms" in last[1] and "rejected" in last[1]
+    rate, age, speed, spin, latency = (float(v) for v in rows[0].split()[2:7])
+    assert rate > 0 and 0 <= age < 30 and speed > 0 and spin > 0 and latency >= 0  # a rate's size is a benchmark's business
+    assert "latency ms" in last[1] and "rejected" in last[1] and "age s" in last[1]
+
+
+def test_watch_shows_every_instance():
+    ports = [free_port(), free_port()]
+    servers, services = [], []
+    for k, port in enumerate(ports):
+        servers.append(zenoh.open(config(listen=endpoint(port), service=True)))
+        services.append(Service(load_settings(env={"POSEDOT_INSTANCE": f"watch-{k}-{port}"}), servers[-1]))
+        services[-1].start()
+    client = zenoh.open(config(connect=[endpoint(p) for p in ports]))
+    try:
+        wait_for(lambda: len([r for r in client.liveliness().get("posedot/@alive/*") if r.ok]) == 2, what="both instances")
+        client.put("mocap/seen/pose", json.dumps({"t": 1.0, "p": [0, 0, 0], "q": [1, 0, 0, 0]}), encoding=zenoh.Encoding.APPLICATION_JSON)
+        wait_for(lambda: all("seen" in s.status()["bodies"] for s in services), what="the pose at both instances")
+        out = io.StringIO()
+        watch(client, count=1, out=out)
+        rows = [ln.split() for ln in out.getvalue().splitlines() if ln.startswith("seen")]
+        assert sorted(r[1] for r in rows) == sorted(f"watch-{k}-{p}" for k, p in enumerate(ports))
+    finally:
+        client.close()
+        for service, server in zip(services, servers):
+            service.stop()
+            server.close()
+
+
+@pytest.mark.parametrize("command", [("replay", DATA / "broad_07_excerpt.csv"), ("query", "b"), ("watch", "--count", "1"),
+                                     ("simulate", "--duration", "1")])
+def test_client_commands_without_a_service_exit_1_within_the_wait(command):
+    ep = endpoint(free_port())  # nothing listens there
+    start = time.monotonic()
+    proc = cli(*command, "--connect", ep, "--wait", "1", timeout=60)
+    elapsed = time.monotonic() - start
+    assert proc.returncode == 1 and ep in proc.stderr and "no posedot service" in proc.stderr, proc.stderr
+    assert elapsed < 20  # the 1 s wait, a session's start and Python's: bounded, not hung
+    proc = cli(*command, "--connect", ep.split("/", 1)[1], timeout=60)
+    assert proc.returncode == 2 and "write tcp/" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_replay_sends_what_the_service_reads(tmp_path):
+    """A service that reads xyzw, mm and ms: replay converts the SI recording into them, and the estimates match the file's."""
+    port = free_port()
+    env = {"POSEDOT_INSTANCE": f"units{port}", "POSEDOT_INPUT__QUAT_ORDER": "xyzw", "POSEDOT_INPUT__POSITION_UNIT": "mm",
+           "POSEDOT_INPUT__TIME_UNIT": "ms", "POSEDOT_ESTIMATOR__MODES": '["causal"]', "POSEDOT_OUTPUT__CONGESTION_CONTROL": "block"}
+    server = zenoh.open(config(listen=endpoint(port), service=True))
+    service = Service(load_settings(env=env), server)
+    service.start()
+    client = zenoh.open(config(connect=endpoint(port)))
+    try:
+        settle(client)
+        out = Collector(client, "posedot/broad/state")
+        settle(client)
+        proc = cli("replay", DATA / "broad_07_excerpt.csv", "--body", "broad", "--speed", "0", "--connect", endpoint(port))
+        assert proc.returncode == 0, proc.stderr
+        tab = read_pose_csv(DATA / "broad_07_excerpt.csv")
+        wait_for(lambda: len(out.messages("broad")) == len(tab.t), timeout=60, what="every estimate")
+        msgs = out.messages("broad")
+        q = np.where(tab.present[:, None], tab.q, [1.0, 0, 0, 0])
+        ref = posedot.estimate(tab.t, np.nan_to_num(tab.p), q, window=0.1, mode="causal", valid=tab.present)
+        got = np.array([m["omega"] for m in msgs], float)
+        np.testing.assert_allclose(np.array([m["t"] for m in msgs]), tab.t, rtol=1e-12)  # back in seconds
+        assert np.nanmax(np.abs(got - ref.omega)) <= 1e-6 * np.nanmax(np.abs(ref.omega))  # ms and mm round trips: 1e-16 relative
+        assert np.nanmax(np.abs(np.array([m["p"] for m in msgs], float) - tab.p)) < 1e-9
+    finally:
+        client.close()
+        service.stop()
+        server.close()

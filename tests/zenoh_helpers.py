@@ -20,7 +20,8 @@ def free_port() -> int:
 
 def config(listen=None, connect=None, mode: str = "peer", service: bool = False) -> zenoh.Config:
     """A test session; service=True: as `posedot serve` opens its own (timestamping, deeper transmit queue)."""
-    return zenoh_config(mode=mode, listen=[listen] if listen else [], connect=[connect] if connect else [],
+    as_list = lambda e: list(e) if isinstance(e, (list, tuple)) else [e] if e else []  # noqa: E731
+    return zenoh_config(mode=mode, listen=as_list(listen), connect=as_list(connect),
                         timestamping=service, tx_batches=SERVICE_TX_BATCHES if service else None)
 
 

@@ -12,11 +12,12 @@ from pathlib import Path
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
-def add_service_commands(sub, positive) -> None:
-    """The service's subcommands on posedot's subparsers (positive: the CLI's positive-seconds type)."""
+def add_service_commands(sub, positive, input_args) -> None:
+    """The service's subcommands on posedot's subparsers (positive: the CLI's positive-seconds type;
+    input_args(parser): the flags that say how to read a recording)."""
     _add_serve(sub, positive)
     _add_simulate(sub, positive)
-    _add_replay(sub, positive)
+    _add_replay(sub, positive, input_args)
     _add_query(sub, positive)
     _add_watch(sub, positive)
 
@@ -49,13 +50,13 @@ def _add_simulate(sub, positive) -> None:
     sm.set_defaults(func=cmd_simulate)
 
 
-def _add_replay(sub, positive) -> None:
+def _add_replay(sub, positive, input_args) -> None:
     rp = sub.add_parser("replay", help="publish a recording to the live service, at its own pace or faster")
     rp.add_argument("input", help="recording: posedot CSV, TUM or EuRoC")
     rp.add_argument("--body", help="body name (default: the file's name)")
     rp.add_argument("--speed", type=float, default=1.0, help="pace factor; 0 sends as fast as possible (default 1)")
     rp.add_argument("--loop", action="store_true", help="start over at the end, timestamps shifted to keep increasing")
-    rp.add_argument("--format", choices=("csv", "tum", "euroc"))
+    input_args(rp)
     rp.add_argument("--key", default="mocap/{body}/pose")
     _client_args(rp)
     rp.set_defaults(func=cmd_replay)
@@ -96,48 +97,69 @@ class _NoService(RuntimeError):
     pass
 
 
+EXIT_NO_SERVICE = 1
+
+
 def _with_session(args, command: str, work) -> int:
-    """Run work(session) on a client session; exit code 1 when --wait found no service."""
+    """Run work(session) on a client session; exit 1, naming where it looked, when no service answered within --wait."""
     try:
-        session = _client_session(args, command)
+        session = _client_session(args)
     except _NoService as exc:
-        print(exc, file=sys.stderr)
-        return 1
+        print(f"posedot {command}: {exc}", file=sys.stderr)
+        return EXIT_NO_SERVICE
+    except ValueError as exc:  # a malformed endpoint or configuration
+        print(f"posedot {command}: {exc}", file=sys.stderr)
+        return 2
     try:
         return work(session)
     finally:
         session.close()
 
 
-def _client_session(args, command: str):
-    """A zenoh session for the client commands: --zenoh-config, or a peer on --connect/--listen (default DEFAULT_CONNECT)."""
+def _client_session(args):
+    """A zenoh session for the client commands: --zenoh-config, or a peer on --connect/--listen (default DEFAULT_CONNECT).
+
+    Waits up to --wait seconds for a posedot service's liveliness token (prefix
+    --prefix), and raises _NoService, naming the endpoints tried, if none comes.
+    """
     import zenoh
 
-    from .zconfig import zenoh_config
+    from .zconfig import check_endpoints, zenoh_config
 
     connect = args.connect or ([] if args.listen or args.zenoh_config else [DEFAULT_CONNECT])
-    session = zenoh.open(zenoh_config(file=args.zenoh_config, listen=args.listen or (), connect=connect))
-    if getattr(args, "wait", 0):
-        deadline = time.monotonic() + args.wait
-        while not [r for r in session.liveliness().get("posedot/@alive/*") if r.ok]:
-            if time.monotonic() > deadline:
-                session.close()
-                raise _NoService(f"posedot {command}: no posedot service answered within {args.wait:g} s")
-            time.sleep(0.2)
-    time.sleep(0.5)  # let the session reach its peers before the first put or get
+    check_endpoints([*connect, *(args.listen or [])])
+    where = args.zenoh_config or ", ".join([*connect, *(f"listening on {e}" for e in args.listen or [])])
+    try:
+        session = zenoh.open(zenoh_config(file=args.zenoh_config, listen=args.listen or (), connect=connect))
+    except zenoh.ZError as exc:  # a client (router mode) that reaches no router, a port in use, a bad file
+        raise _NoService(f"cannot open a zenoh session on {where}: {exc}") from None
+    if args.wait <= 0:
+        return session  # asked not to wait: a publisher into a network where the service may come later
+    prefix = getattr(args, "prefix", "posedot")
+    deadline = time.monotonic() + args.wait
+    while not [r for r in session.liveliness().get(f"{prefix}/@alive/*", timeout=1.0) if r.ok]:
+        if time.monotonic() > deadline:
+            session.close()
+            raise _NoService(f"no posedot service ({prefix}/@alive/*) answered on {where} within {args.wait:g} s: "
+                             "is `posedot serve` running there? (--connect ENDPOINT, --wait S)")
+        time.sleep(0.2)
+    time.sleep(0.2)  # the service's token proves the route; let declarations settle before the first put or get
     return session
 
 
 def cmd_replay(args) -> int:
     from posedot.recordings import CsvError
 
-    from .tools import replay
+    from .tools import replay, service_input, statuses
 
     body = args.body or Path(args.input).stem
+    read = {"quat_order": args.quat_order, "columns": args.columns, "position_unit": args.position_unit, "time_unit": args.time_unit}
 
     def work(session) -> int:
-        try:
-            sent = replay(session, args.input, body, key=args.key, speed=args.speed, loop=args.loop, format=args.format)
+        try:  # sent in the units and quaternion order the service reads
+            target = service_input(statuses(session)) if args.wait > 0 else None
+            sent = replay(session, args.input, body, key=args.key, speed=args.speed, loop=args.loop, format=args.format,
+                          read=read, target=target)
         except (CsvError, ValueError) as exc:
             print(f"posedot replay: {exc}", file=sys.stderr)
             return 2
@@ -208,4 +230,5 @@ def _client_args(p) -> None:
     p.add_argument("--connect", action="append", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
     p.add_argument("--listen", action="append", metavar="ENDPOINT")
     p.add_argument("--zenoh-config", help="zenoh's own JSON5 configuration")
-    p.add_argument("--wait", type=float, default=0.0, metavar="S", help="first wait up to S seconds for a posedot service to be alive")
+    p.add_argument("--wait", type=float, default=5.0, metavar="S",
+                   help="wait up to S seconds for a posedot service to be alive, else exit 1 (default 5; 0: do not wait)")

@@ -31,7 +31,10 @@ class ZenohSettings(_Section):
 class InputSettings(_Section):
     key: str = "mocap/{body}/pose"
     frame_key: str | None = "mocap/frame"
-    quat_order: Literal["wxyz", "xyzw"] = "wxyz"
+    quat_order: Literal["wxyz", "xyzw"] = "wxyz"  # of the "q" arrays; ROS 2 poses name their fields
+    # units of "p" and of "t" (t_ns is ns by its name; ROS 2 poses are SI by their definition)
+    position_unit: Literal["m", "cm", "mm"] = "m"
+    time_unit: Literal["s", "ms", "us", "ns"] = "s"
     bodies: list[str] = []  # allow-list; empty: every body
     max_name_length: int = Field(default=128, ge=1, le=1024)  # longer body names are refused
     max_payload: PositiveInt = 1 << 20  # bytes; a larger sample is refused before decoding

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from posedot.errors import InvalidPose
+from posedot.recordings.units import NS_PER, POSITION_UNITS
 from posedot.validation import TIME_LIMIT, pose_problems, problem_message, to_wxyz
 
 from . import fastwire, ros2, wire
@@ -33,6 +34,9 @@ class Decoder:
         self.counters = counters
         self._log = log
         self._xyzw = settings.input.quat_order == "xyzw"
+        self._p_scale = POSITION_UNITS[settings.input.position_unit]  # to metres
+        self._t_scale = NS_PER[settings.input.time_unit] * 1e-9  # float t to seconds
+        self._scaled = self._p_scale != 1.0 or self._t_scale != 1.0
         template = settings.input.key
         self._body_chunk = template.split("/").index("{body}")
         self.pose_expr = template.replace("{body}", "*")
@@ -64,6 +68,9 @@ class Decoder:
                 p_Q = to_wxyz(parsed[5], "xyzw")
                 p_Q[~parsed[6]] = (1.0, 0.0, 0.0, 0.0)
                 parsed = (*parsed[:5], p_Q, parsed[6])
+            if self._scaled:
+                ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed
+                parsed = (ok, p_ns, p_tf * self._t_scale, p_ti, p_P * self._p_scale, p_Q, p_valid)
         if not (parsed is not None and len(plain) == len(items) and self._known_poses(items, parsed, chunks)):
             self._decode_each(items, plain, parsed, chunks)
         return chunks
@@ -201,6 +208,9 @@ class Decoder:
             entries = [(name, t, p, qv, valid) for name, p, qv, valid in found]
         if self._xyzw:  # the engines take wxyz
             entries = [(n, t, p, qv if qv is None else to_wxyz(qv, "xyzw"), v) for n, t, p, qv, v in entries]
+        if self._scaled:  # into metres and seconds
+            entries = [(n, t if isinstance(t, int) else t * self._t_scale, p if p is None else np.asarray(p, np.float64) * self._p_scale, qv, v)
+                       for n, t, p, qv, v in entries]
         return entries
 
     def _fast_frame(self, fast, queued_at: float, chunks: dict, cols: dict) -> bool:
@@ -229,6 +239,9 @@ class Decoder:
             if self._xyzw:
                 Q = to_wxyz(Q, "xyzw")
                 Q[~valid] = (1.0, 0.0, 0.0, 0.0)
+            if self._scaled:
+                P = P * self._p_scale
+                t = t if ns else t * self._t_scale
             for other in (False, True):  # arrival order is kept across decoders
                 cols[other].move_to(chunks[other], other)
             chunks[ns].append((layout.slots, np.full(len(layout.slots), t, dtype=np.int64 if ns else np.float64), P, Q, valid))

@@ -12,7 +12,7 @@ import zenoh
 
 from .config import Settings, SettingsError, load_settings
 from .service import Service
-from .zconfig import SERVICE_TX_BATCHES
+from .zconfig import SERVICE_TX_BATCHES, check_endpoints
 from .zconfig import zenoh_config as build
 
 EXIT_UNHEALTHY = 3  # a thread died or stalled: restart me
@@ -44,6 +44,11 @@ def serve(config_file=None, zenoh_config_file=None, listen=None, connect=None) -
         return 2
     sys.setswitchinterval(0.0005)  # folds and queries get the GIL from the busy worker quickly
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        check_endpoints([*(listen or settings.zenoh.listen), *(connect or settings.zenoh.connect)])
+    except ValueError as exc:
+        print(f"posedot serve: {exc}", file=sys.stderr)
+        return 2
     try:
         conf = zenoh_config(settings, zenoh_config_file, listen, connect)
         session = zenoh.open(conf)

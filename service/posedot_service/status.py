@@ -16,7 +16,7 @@ def percentiles(seconds: np.ndarray) -> dict:
 
 
 def body_status(bodies, engines, last_t: dict) -> dict:
-    out = {}
+    out, now = {}, time.time()
     for name, tr in bodies.tracks.items():
         latency = bodies.latency_ms[tr.slot]
         out[name] = {
@@ -27,6 +27,7 @@ def body_status(bodies, engines, last_t: dict) -> dict:
             "last_t": last_t.get(tr.slot),
             "rate_hz": round(float(bodies.rate_hz[tr.slot]), 3),
             "latency_ms": None if np.isnan(latency) else round(float(latency), 3),
+            "age_s": round(now - float(bodies.last_seen[tr.slot]), 3),  # since its last sample arrived (wall clock)
             "pending": engines.pending(tr.slot, tr.ns),
         }
     return out
@@ -62,6 +63,9 @@ def status_reply(service, since: float | None = None, lock_timeout: float | None
         "uptime_s": round(time.time() - service.started, 3),
         "config": {
             "input": s.input.key,
+            "quat_order": s.input.quat_order,
+            "position_unit": s.input.position_unit,
+            "time_unit": s.input.time_unit,
             "frame_key": s.input.frame_key,
             "output": f"{s.output.prefix}/<body>/state",
             "frame_output": str(frame_pub.key_expr) if frame_pub is not None else None,

@@ -18,13 +18,30 @@ from . import wire
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 
 
-def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pose", speed: float = 1.0, loop: bool = False, format=None) -> int:
+def service_input(replies: list[dict]) -> dict:
+    """The input units and quaternion order that the answering services expect; ValueError if they disagree."""
+    seen = {json.dumps({k: r["config"].get(k, d) for k, d in _INPUT_DEFAULTS.items()}, sort_keys=True) for r in replies}
+    if len(seen) > 1:
+        raise ValueError(f"the services that answered expect different input ({'; '.join(sorted(seen))}): replay to one of them")
+    return json.loads(seen.pop()) if seen else dict(_INPUT_DEFAULTS)
+
+
+_INPUT_DEFAULTS = {"quat_order": "wxyz", "position_unit": "m", "time_unit": "s"}
+
+
+def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pose", speed: float = 1.0, loop: bool = False, format=None,
+           read: dict | None = None, target: dict | None = None) -> int:
     """Publish a recording per the input contract at its own pace times speed (0: as fast as possible).
 
-    With loop, each pass is shifted by the recording's span plus one period, so
-    that timestamps keep increasing. Returns the number of poses sent.
+    read: how to read the file (read_poses' quat_order, columns, position_unit,
+    time_unit); target: what the service expects (service_input()), into which the
+    SI poses are converted. With loop, each pass is shifted by the recording's span
+    plus one period, so that timestamps keep increasing. Returns the number of poses sent.
     """
-    tab = read_poses(path, format=format, on_error="skip")
+    from posedot.recordings import NS_PER, POSITION_UNITS
+
+    tab = read_poses(path, format=format, on_error="skip", **(read or {}))
+    target = {**_INPUT_DEFAULTS, **(target or {})}
     keep = np.flatnonzero(~tab.skipped)
     if len(keep) == 0:
         return 0
@@ -33,10 +50,12 @@ def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pos
     secs = t.astype(np.float64) * (1e-9 if ns else 1.0)
     period = float(np.median(np.diff(secs))) if len(secs) > 1 else 0.0
     shift_s = secs[-1] - secs[0] + period
+    per_unit = 1.0 if ns else NS_PER[target["time_unit"]] * 1e-9  # float t goes out in the service's unit; t_ns is ns by name
     pub = session.declare_publisher(key.replace("{body}", body), encoding=_MSGPACK, congestion_control=zenoh.CongestionControl.BLOCK)
     tkey = "t_ns" if ns else "t"
     present = tab.present[keep]
-    p, q = tab.p[keep].tolist(), tab.q[keep].tolist()
+    p = (tab.p[keep] / POSITION_UNITS[target["position_unit"]]).tolist()
+    q = tab.q[keep][:, [1, 2, 3, 0]].tolist() if target["quat_order"] == "xyzw" else tab.q[keep].tolist()
     sent = 0
     passes = 0
     try:
@@ -48,7 +67,7 @@ def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pos
                     delay = wall0 + (secs[i] - secs[0]) / speed - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-                ti = int(t[i]) + int(round(offset * 1e9)) if ns else float(t[i]) + offset
+                ti = int(t[i]) + int(round(offset * 1e9)) if ns else (float(t[i]) + offset) / per_unit
                 msg = {tkey: ti, "p": p[i], "q": q[i]} if present[i] else {tkey: ti, "valid": False}
                 pub.put(wire.dumps(msg))
                 sent += 1
@@ -123,17 +142,19 @@ def _json_safe(obj):
 
 
 def watch_table(status_replies: list[dict], latest: dict) -> str:
-    """The text of one `posedot watch` screen."""
-    lines = [f"{'body':<16} {'instance':<18} {'rate Hz':>9} {'|v| m/s':>9} {'|ω| rad/s':>10} {'latency ms':>11} {'rejected':>9} {'published':>10}"]
+    """The text of one `posedot watch` screen: a row per body and instance."""
+    lines = [f"{'body':<16} {'instance':<18} {'rate Hz':>9} {'age s':>7} {'|v| m/s':>9} {'|ω| rad/s':>10} {'latency ms':>11} "
+             f"{'rejected':>9} {'published':>10}"]
     for st in sorted(status_replies, key=lambda s: s["instance"]):
         for body, b in sorted(st["bodies"].items()):
             m = latest.get(body)
             speed = _norm(m["v"]) if m else float("nan")
             spin = _norm(m["omega"]) if m else float("nan")
-            lat = b.get("latency_ms")
+            lat, age = b.get("latency_ms"), b.get("age_s")
             lines.append(
-                f"{body:<16} {st['instance'][:18]:<18} {b['rate_hz']:>9.1f} {speed:>9.3f} {spin:>10.3f} "
-                f"{(lat if lat is not None else float('nan')):>11.2f} {sum(b['rejected'].values()):>9d} {b['published']:>10d}"
+                f"{body:<16} {st['instance'][:18]:<18} {b['rate_hz']:>9.1f} {(age if age is not None else float('nan')):>7.1f} "
+                f"{speed:>9.3f} {spin:>10.3f} {(lat if lat is not None else float('nan')):>11.2f} {sum(b['rejected'].values()):>9d} "
+                f"{b['published']:>10d}"
             )
     if len(lines) == 1:
         lines.append("(no bodies yet)")
@@ -145,8 +166,51 @@ def _norm(v) -> float:
     return math.sqrt(sum(x * x for x in vals))
 
 
-def watch(session: zenoh.Session, prefix: str = "posedot", interval: float = 0.25, count: int | None = None, out=sys.stdout) -> None:
-    """A live table, one row per body, refreshed every interval seconds (count times, or until Ctrl-C)."""
+def statuses(session: zenoh.Session, prefix: str = "posedot", timeout: float = 2.0) -> list[dict]:
+    """@status of every instance that answers (consolidation NONE: zenoh would otherwise keep one)."""
+    replies = session.get(f"{prefix}/@status", consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout)
+    return [json.loads(r.ok.payload.to_string()) for r in replies if r.ok is not None]
+
+
+class _Keys:
+    """Single key presses from a terminal (cbreak mode while open); nothing elsewhere."""
+
+    def __init__(self, stream):
+        self.stream, self._saved = stream, None
+
+    def __enter__(self):
+        try:
+            import termios
+            import tty
+
+            if self.stream.isatty():
+                self._saved = termios.tcgetattr(self.stream)
+                tty.setcbreak(self.stream)
+        except (ImportError, OSError, ValueError):  # no terminal, or not a POSIX one
+            self._saved = None
+        return self
+
+    def pressed(self, timeout: float) -> str:
+        """The key pressed within timeout seconds, or "" (after sleeping the timeout without a terminal)."""
+        if self._saved is None:
+            time.sleep(timeout)
+            return ""
+        import select
+
+        ready, _, _ = select.select([self.stream], [], [], timeout)
+        return self.stream.read(1) if ready else ""
+
+    def __exit__(self, *exc):
+        if self._saved is not None:
+            import termios
+
+            termios.tcsetattr(self.stream, termios.TCSADRAIN, self._saved)
+        return False
+
+
+def watch(session: zenoh.Session, prefix: str = "posedot", interval: float = 0.25, count: int | None = None, out=sys.stdout,
+          keys=None) -> None:
+    """A live table, one row per body and instance, refreshed every interval seconds (count times, or until q or Ctrl-C)."""
     latest: dict = {}
 
     def on_state(sample):
@@ -160,16 +224,19 @@ def watch(session: zenoh.Session, prefix: str = "posedot", interval: float = 0.2
     tty = out.isatty()
     shown = 0
     try:
-        while count is None or shown < count:
-            replies = [json.loads(r.ok.payload.to_string()) for r in session.get(f"{prefix}/@status", timeout=2.0) if r.ok]
-            screen = watch_table(replies, latest)
-            stamp = time.strftime("%H:%M:%S")
-            if tty:
-                out.write("\x1b[H\x1b[2J")
-            out.write(f"posedot watch — {prefix}/** — {stamp} (Ctrl-C to stop)\n{screen}\n")
-            out.flush()
-            shown += 1
-            time.sleep(interval)
+        with _Keys(keys or sys.stdin) as k:
+            while count is None or shown < count:
+                screen = watch_table(statuses(session, prefix), latest)
+                stamp = time.strftime("%H:%M:%S")
+                if tty:
+                    out.write("\x1b[H\x1b[2J")
+                out.write(f"posedot watch — {prefix}/** — {stamp} (q or Ctrl-C to stop)\n{screen}\n")
+                out.flush()
+                shown += 1
+                if count is not None and shown >= count:
+                    break
+                if k.pressed(interval).lower() == "q":
+                    break
     except KeyboardInterrupt:
         pass
     finally:

@@ -14,6 +14,18 @@ import zenoh
 SERVICE_TX_BATCHES = 16
 
 
+PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+def check_endpoints(endpoints) -> None:
+    """ValueError naming the first endpoint that is not `<protocol>/<address>` (zenoh's own error says less)."""
+    for e in endpoints:
+        proto, sep, addr = str(e).partition("/")
+        if not sep or not addr or proto not in PROTOCOLS:
+            hint = f"; write tcp/{e}" if not sep else ""
+            raise ValueError(f"endpoint {e!r} is not <protocol>/<address> with a protocol of {', '.join(PROTOCOLS[:5])}, ...{hint}")
+
+
 def zenoh_config(*, file=None, mode: str = "peer", listen=(), connect=(), multicast: bool = False,
                  timestamping: bool = False, tx_batches: int | None = None) -> zenoh.Config:
     """zenoh's own JSON5 file as given, or a session of this mode; listen/connect, when given, replace the endpoints.

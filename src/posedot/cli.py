@@ -64,6 +64,22 @@ def _add_input_args(p, gyro: bool = False) -> None:
     p.add_argument("--time-unit", choices=tuple(NS_PER), default="s", help="the file's times in a t column (default s; t_ns is ns by name)")
 
 
+def _offset(text: str):
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds or auto, got {text!r}") from None
+
+
+def _add_time_alignment(p, what: str) -> None:
+    p.add_argument("--t-offset", type=_offset, default="auto", metavar="S|auto",
+                   help=f"seconds added to the {what}'s times; auto (default): the lag that best lines up |gyro| with |ω|")
+    p.add_argument("--t-max-diff", type=_positive, default=0.01, metavar="S",
+                   help=f"the {what} is interpolated at the estimates' times where its nearest sample is within S (default 0.01)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="posedot", description="Body-frame velocities and accelerations from motion-capture poses.")
     parser.add_argument("--version", action="version", version=_version())
@@ -93,16 +109,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--window", type=_float_list, default=[0.02, 0.03, 0.05, 0.1], help="comma-separated windows, s (default 0.02,0.03,0.05,0.1)")
     c.add_argument("--mode", choices=("centered", "causal"), default="centered")
     c.add_argument("--gyro-columns", type=lambda s: tuple(s.split(",")), default=("gx", "gy", "gz"), metavar="GX,GY,GZ")
+    _add_time_alignment(c, "gyroscope")
     c.set_defaults(func=_lazy("posedot.offline", "cmd_compare"))
 
     from posedot_service.commands import add_service_commands
 
-    add_service_commands(sub, _positive)
+    add_service_commands(sub, _positive, _add_input_args)
 
     pl = sub.add_parser("plot", help="draw v, omega, a, alpha with σ bands; with --reference, a virtual IMU against a real one")
     pl.add_argument("result", help="output of posedot estimate")
     pl.add_argument("-o", "--output", required=True, help="image to write (.png, .svg, .pdf)")
     pl.add_argument("--reference", help="CSV with t and gyroscope gx,gy,gz (rad/s) and accelerometer ax,ay,az (m/s²), e.g. BROAD")
+    _add_time_alignment(pl, "reference")
     pl.set_defaults(func=_lazy("posedot.offline", "cmd_plot"))
 
     b = sub.add_parser("bench", help="run a benchmark and print its figures")

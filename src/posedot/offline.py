@@ -120,18 +120,30 @@ def cmd_estimate(args) -> int:
 
 def cmd_compare(args) -> int:
     from . import estimate
+    from .align import estimate_offset, interpolate_at
     from .compare import compare_gyro
+    from .diagnose import seconds
 
     table, kept, t, p, q, present = read_for_estimate(args, extra_columns=args.gyro_columns)
     gyro = np.stack([table.extra[c][kept] for c in args.gyro_columns], axis=1)
+    secs = seconds(t)
+    offset, how = (args.t_offset, "as given") if args.t_offset != "auto" else (None, "estimated from |ω| against |gyro|")
     print(f"{args.input}: omega vs gyroscope ({','.join(args.gyro_columns)}), bias removed as the median difference, segment ends excluded")
-    print(f"  {'window s':>9} {'samples':>8} {'RMS rad/s':>10} {'in ±2σ':>7}   per axis x, y, z          bias x, y, z")
+    rows = []
     for w in args.window:
         est = estimate(t, p, q, window=w, mode=args.mode, valid=present)
-        c = compare_gyro(est, gyro)
+        if offset is None:  # once, from the first window's ω
+            offset = estimate_offset(secs[est.valid], est.omega[est.valid], secs, gyro)
+            if not np.isfinite(offset):
+                raise CommandError(f"{args.input}: cannot estimate the gyroscope's time offset (too few samples); give --t-offset", EXIT_TOO_FEW)
+        c = compare_gyro(est, interpolate_at(secs + offset, gyro, secs, args.t_max_diff))
         if c.samples == 0:
             raise CommandError(f"{args.input}: no sample could be compared at window {w:g} s (no valid estimate beside a gyroscope reading)",
                                EXIT_TOO_FEW)
+        rows.append((w, c))
+    print(f"  gyroscope times shifted by {offset * 1e3:+.2f} ms ({how}; --t-offset S sets it)")
+    print(f"  {'window s':>9} {'samples':>8} {'RMS rad/s':>10} {'in ±2σ':>7}   per axis x, y, z          bias x, y, z")
+    for w, c in rows:
         axes = ", ".join(f"{v:.3f}" for v in c.rms_axis)
         bias = ", ".join(f"{v:+.4f}" for v in c.bias)
         print(f"  {w:>9g} {c.samples:>8d} {c.rms:>10.3f} {100 * c.coverage:>6.1f}%   {axes:<24}  {bias}")
@@ -147,11 +159,14 @@ def cmd_plot(args) -> int:
     except ImportError:
         raise CommandError("needs matplotlib: pip install 'posedot[plot]'") from None
     try:
-        figures = plot(args.result, args.output, args.reference)
+        figures = plot(args.result, args.output, args.reference, args.t_offset, args.t_max_diff)
     except ImportError:
         raise CommandError("needs matplotlib: pip install 'posedot[plot]'") from None
-    except (OSError, ValueError, StopIteration) as exc:
-        raise CommandError(f"{args.result}: {exc}" if str(exc) else f"{args.result}: nothing to plot") from None
+    except (OSError, ValueError) as exc:
+        raise CommandError(str(exc)) from None
+    for f in list(figures.values())[:1]:  # one offset for the whole reference
+        how = "estimated from |ω| against |gyro|" if f["offset_estimated"] else "as given"
+        print(f"reference times shifted by {f['offset'] * 1e3:+.2f} ms ({how}; --t-offset S sets it)")
     for title, f in figures.items():
         rms = ", ".join(f"{a} {v:.4f}" for a, v in zip("xyz", f["rms"]))
         print(f"{title}: RMS error per axis (median bias removed, {f['samples']} samples): {rms}")

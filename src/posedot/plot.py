@@ -23,7 +23,10 @@ COLORS = ("tab:red", "tab:green", "tab:blue")
 def _read_columns(path) -> dict[str, np.ndarray]:
     with open(path, newline="") as fh:
         reader = csv.reader(fh)
-        header = [h.strip() for h in next(reader)]
+        first = next(reader, None)
+        if first is None:
+            raise ValueError(f"{path}: the file is empty")
+        header = [h.strip() for h in first]
         rows = [r for r in reader if r]
     cols = {}
     for k, name in enumerate(header):
@@ -45,31 +48,52 @@ def _time(cols: dict, path) -> np.ndarray:
     raise ValueError(f"{path}: no t or t_ns column")
 
 
-def rms_against(result: dict, reference: dict, ours: str, theirs: str):
-    """Per-axis RMS of reference - ours at common times, after removing the median difference (bias)."""
-    t_r, t_f = result["_t"], reference["_t"]
-    index = {round(float(v), 9): i for i, v in enumerate(t_f)}
-    pairs = [(i, index.get(round(float(v), 9))) for i, v in enumerate(t_r)]
-    pairs = [(i, j) for i, j in pairs if j is not None]
-    a = np.stack([result[f"{ours}_{c}"][[i for i, _ in pairs]] for c in AXES], axis=1)
-    b = np.stack([reference[f"{theirs}{c}"][[j for _, j in pairs]] for c in AXES], axis=1)
-    ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1) & (result["valid"][[i for i, _ in pairs]] > 0)
+def rms_against(result: dict, reference: dict, ours: str, theirs: str, offset: float, max_diff: float):
+    """Per-axis RMS of reference - ours, the reference interpolated at our times (its own shifted by offset),
+    after removing the median difference (bias): (rms, samples, their rows in result, the reference there)."""
+    from .align import interpolate_at
+
+    a = np.stack([result[f"{ours}_{c}"] for c in AXES], axis=1)
+    b = interpolate_at(reference["_t"] + offset, np.stack([reference[f"{theirs}{c}"] for c in AXES], axis=1), result["_t"], max_diff)
+    ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1) & (result["valid"] > 0)
     d = b[ok] - a[ok]
-    d = d - np.median(d, axis=0)
-    return np.sqrt(np.mean(d**2, axis=0)), int(ok.sum()), np.array([i for i, _ in pairs])[ok], np.array([j for _, j in pairs])[ok]
+    d = d - np.median(d, axis=0) if ok.any() else d
+    rms = np.sqrt(np.mean(d**2, axis=0)) if ok.any() else np.full(3, np.nan)
+    return rms, int(ok.sum()), np.flatnonzero(ok), b[ok]
 
 
-def plot(result_path, output_path, reference_path=None) -> dict:
-    """Draw the figure into output_path; return the RMS figures printed with a reference (empty without)."""
+def reference_offset(result: dict, reference: dict, t_offset) -> tuple[float, bool]:
+    """(the offset to add to the reference's times, whether it was estimated): t_offset as given, or with
+    "auto" from |ω| against |gyro| when the reference has a gyroscope (else 0)."""
+    from .align import estimate_offset
+
+    if t_offset != "auto":
+        return float(t_offset), False
+    if not all(f"g{c}" in reference for c in AXES):
+        return 0.0, False
+    ok = result["valid"] > 0
+    omega = np.stack([result[f"omega_{c}"] for c in AXES], axis=1)
+    offset = estimate_offset(result["_t"][ok], omega[ok], reference["_t"], np.stack([reference[f"g{c}"] for c in AXES], axis=1))
+    if not np.isfinite(offset):
+        raise ValueError("cannot estimate the reference's time offset: too few samples overlap in time (give --t-offset)")
+    return offset, True
+
+
+def plot(result_path, output_path, reference_path=None, t_offset="auto", t_max_diff: float = 0.01) -> dict:
+    """Draw the figure into output_path; return the RMS figures printed with a reference (empty without).
+
+    The reference is associated by time: interpolated at the estimates' times where
+    its nearest sample is within t_max_diff, after adding t_offset (s, or "auto") to its times.
+    """
     import matplotlib.pyplot as plt
 
-    fig, figures = draw(result_path, reference_path)
+    fig, figures = draw(result_path, reference_path, t_offset, t_max_diff)
     fig.savefig(output_path, dpi=110)
     plt.close(fig)
     return figures
 
 
-def draw(result_path, reference_path=None):
+def draw(result_path, reference_path=None, t_offset="auto", t_max_diff: float = 0.01):
     """(the matplotlib figure, the RMS figures against the reference): one panel per quantity, then one per IMU sensor."""
     import matplotlib
 
@@ -77,15 +101,19 @@ def draw(result_path, reference_path=None):
     import matplotlib.pyplot as plt
 
     res = _read_columns(result_path)
+    if not res or not len(next(iter(res.values()))):
+        raise ValueError(f"{result_path}: no rows to plot")
     res["_t"] = _time(res, result_path)
     for name, _, _ in QUANTITIES:
         missing = [f"{name}_{c}" for c in AXES if f"{name}_{c}" not in res]
         if missing:
             raise ValueError(f"{result_path}: not a posedot estimate file (no {', '.join(missing)})")
-    ref = None
+    res.setdefault("valid", np.ones_like(res["_t"]))
+    ref, offset = None, 0.0
     if reference_path is not None:
         ref = _read_columns(reference_path)
         ref["_t"] = _time(ref, reference_path)
+        offset, estimated = reference_offset(res, ref, t_offset)
     panels = list(QUANTITIES)
     extra = []
     if ref is not None:
@@ -95,7 +123,7 @@ def draw(result_path, reference_path=None):
             extra.append(("imu_accel", "a", "accelerometer vs virtual IMU specific force", "m/s²"))
     t0 = np.nanmin(res["_t"])
     t = res["_t"] - t0
-    valid = res.get("valid", np.ones_like(t)) > 0
+    valid = res["valid"] > 0
     fig, axes = plt.subplots(len(panels) + len(extra), 1, figsize=(11, 2.6 * (len(panels) + len(extra))), sharex=True)
     for ax, (name, title, unit) in zip(axes, panels):
         for c, color in zip(AXES, COLORS):
@@ -103,19 +131,23 @@ def draw(result_path, reference_path=None):
             ax.plot(t, y, color=color, lw=0.8, label=f"{c}")
             sig = res.get(f"sigma_{name}_{c}")
             if sig is not None:
-                ax.fill_between(t, y - 2 * sig, y + 2 * sig, color=color, alpha=0.25, lw=0)
+                ax.fill_between(t, y - 2 * sig, y + 2 * sig, color=color, alpha=0.25, lw=0,
+                                label="±2σ: the fit's error under white noise, not the error against an IMU" if c == "z" else None)
         ax.set_title(f"{title}, ±2σ band")
         ax.set_ylabel(unit)
         ax.legend(loc="upper right", ncols=3, fontsize=8)
         ax.grid(alpha=0.3)
     figures = {}
     for ax, (ours, theirs, title, unit) in zip(axes[len(panels) :], extra):
-        rms, n, i_r, i_f = rms_against(res, ref, ours, theirs)
-        figures[title] = {"rms": rms, "samples": n}
-        for c, color in zip(AXES, COLORS):
-            ax.plot(ref["_t"][i_f] - t0, ref[f"{theirs}{c}"][i_f], color=color, lw=2.2, alpha=0.3, label=f"IMU {c}")
-            ax.plot(t[i_r], res[f"{ours}_{c}"][i_r], color=color, lw=0.7, label=f"posedot {c}")
-        ax.set_title(f"{title} — RMS (bias removed) x {rms[0]:.3f}, y {rms[1]:.3f}, z {rms[2]:.3f} {unit}")
+        rms, n, rows, theirs_there = rms_against(res, ref, ours, theirs, offset, t_max_diff)
+        if n == 0:
+            raise ValueError(f"{reference_path}: no reference sample within --t-max-diff {t_max_diff:g} s of a valid estimate")
+        figures[title] = {"rms": rms, "samples": n, "offset": offset, "offset_estimated": estimated}
+        for k, (c, color) in enumerate(zip(AXES, COLORS)):
+            ax.plot(t[rows], theirs_there[:, k], color=color, lw=2.2, alpha=0.3, label=f"IMU {c}")
+            ax.plot(t[rows], res[f"{ours}_{c}"][rows], color=color, lw=0.7, label=f"posedot {c}")
+        ax.set_title(f"{title}, reference shifted {offset * 1e3:+.2f} ms — RMS (bias removed) x {rms[0]:.3f}, y {rms[1]:.3f}, "
+                     f"z {rms[2]:.3f} {unit}")
         ax.set_ylabel(unit)
         ax.legend(loc="upper right", ncols=6, fontsize=7)
         ax.grid(alpha=0.3)

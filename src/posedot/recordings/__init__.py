@@ -32,6 +32,8 @@ def read_poses(
     Bags (ROS 1 .bag, ROS 2 directory) need topic, and frame for a tf topic.
     """
     check_units(position_unit, time_unit)
+    if format is None and columns:
+        format = "csv"  # column names are only for CSV
     fmt = "bag" if format == "bag" or (format is None and is_bag(path)) else format or detect_format(path)
     if fmt != "bag" and fmt not in FORMATS:
         raise ValueError(f"format must be one of {', '.join(FORMATS)} or bag, not {fmt!r}")

@@ -134,8 +134,8 @@ def detect_format(path) -> str:
     head = [h.strip() for h in first.split(",")]
     if first.lower().startswith("#timestamp") or "p_RS_R_x" in first:
         return "euroc"
-    if ("t" in head or "t_ns" in head) and "px" in head:
-        return "csv"
+    if (("t" in head or "t_ns" in head) and "px" in head) or (len(head) > 1 and not all(is_float(h) for h in head)):
+        return "csv"  # a comma-separated header: posedot's names, or a vendor's for --columns to map
     fields = first.split()
     if len(fields) == 8 and all(is_float(f) for f in fields):
         return "tum"
