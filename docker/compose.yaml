@@ -26,12 +26,16 @@ services:
     environment:
       POSEDOT_INSTANCE: posedot-1
       POSEDOT_ESTIMATOR__MODES: '["centered", "causal"]'
-    # posedot serve exits 3 when a thread died or stalled (its watchdog): restart it
+    # posedot serve exits 3 when a thread died or stalled (its watchdog): restart it. Its client
+    # configuration waits for the router instead of exiting; the image's healthcheck asks its @status.
     restart: unless-stopped
 
   simulator:
     build:
       context: ..
       dockerfile: docker/Dockerfile
-    depends_on: [zenoh-router, posedot]
-    command: ["simulate", "--bodies", "5", "--rate", "200", "--connect", "tcp/zenoh-router:7447"]
+    depends_on:
+      posedot: {condition: service_healthy}
+    command: ["simulate", "--bodies", "5", "--rate", "200", "--connect", "tcp/zenoh-router:7447", "--wait", "60"]
+    healthcheck: {disable: true}
+    restart: on-failure

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import zenoh
 
+import posedot
 from posedot_service import Service, load_settings
 from posedot_service.config import SettingsError
 from posedot_service.timerange import parse_range, parse_time
@@ -66,10 +67,12 @@ def test_serve_command_drains_and_flushes_centred_estimates_on_a_signal(tmp_path
 @pytest.mark.parametrize(
     "env, message",
     [
-        ({"POSEDOT_ESTIMATOR__WINDOW": "-1"}, "setting estimator.window: Input should be greater than 0"),
-        ({"POSEDOT_INPUT__KEY": "mocap/pose"}, "setting input.key: Value error, must hold {body} exactly once"),
+        ({"POSEDOT_ESTIMATOR__WINDOW": "-1"}, "POSEDOT_ESTIMATOR__WINDOW='-1': Input should be greater than 0"),
+        ({"POSEDOT_INPUT__KEY": "mocap/pose"}, "POSEDOT_INPUT__KEY='mocap/pose': Value error, must hold {body} exactly once"),
         ({"POSEDOT_ESTIMATOR__MODES": '["sideways"]'}, "setting estimator.modes.0"),
-        ({"POSEDOT_HISTORY__MAX_BODYS": "3"}, "setting history.max_bodys: Extra inputs are not permitted"),
+        ({"POSEDOT_ESTIMATOR__MODES": "causal"}, "POSEDOT_ESTIMATOR__MODES: not valid JSON"),
+        ({"POSEDOT_HISTORY__MAX_BODYS": "3"}, "POSEDOT_HISTORY__MAX_BODYS: no such setting"),
+        ({"POSEDOT_LISTEN": "x"}, "POSEDOT_LISTEN: no such setting"),
     ],
 )
 def test_bad_settings_stop_startup_with_their_name(env, message):
@@ -81,6 +84,18 @@ def test_bad_settings_stop_startup_with_their_name(env, message):
         env={**os.environ, **env},
     )
     assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+
+
+def test_environment_values_are_text_unless_lists_and_levels_any_case(tmp_path):
+    s = load_settings(env={"POSEDOT_INSTANCE": "42", "POSEDOT_LOG_LEVEL": "debug", "POSEDOT_INPUT__BODIES": '["7", "b"]'})
+    assert s.instance == "42" and s.log_level == "DEBUG" and s.input.bodies == ["7", "b"]
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('log_level = "warning"\n[estimator]\nwindow = 0.2\n')
+    s = load_settings(cfg, env={"POSEDOT_ESTIMATOR__WINDOW": "0.05"})  # the environment over the file
+    assert s.estimator.window == 0.05 and s.log_level == "WARNING"
+    cfg.write_text("[estimator]\nwindow = -0.2\n")
+    with pytest.raises(SettingsError, match="setting estimator.window: Input should be greater than 0 \\(got -0.2\\)"):
+        load_settings(cfg, env={})  # from the file: named by its key
 
 
 def test_settings_file_and_environment(tmp_path):
@@ -166,3 +181,39 @@ def test_two_instances_behind_a_router_split_bodies_and_answer_one_wildcard_quer
         for z in sessions:
             z.close()
         router.close()
+
+
+def test_a_cold_start_answers_status_at_once_and_estimates_what_arrives_while_warming(tmp_path):
+    """An empty numba cache (a fresh install, a new container): @status within 2 s, "warming" until the kernels are
+    compiled, and every pose sent meanwhile estimated once they are."""
+    import json
+    import time
+
+    listen = free_port()
+    client = zenoh.open(config(listen=endpoint(listen)))  # the service connects to us: no reconnect back-off in the timing
+    out = Collector(client, "posedot/cold/state")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "POSEDOT_INSTANCE": "cold", "POSEDOT_ESTIMATOR__MODES": '["causal"]'}
+    start = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(free_port()), "--connect", endpoint(listen)],
+                            env=env, stderr=subprocess.DEVNULL)
+    try:
+        def health():
+            replies = [json.loads(r.ok.payload.to_string()) for r in client.get("posedot/@status", timeout=0.2) if r.ok]
+            return replies[0]["health"] if replies else None
+
+        first = wait_for(health, timeout=30, what="a first @status")
+        assert time.monotonic() - start < 2.0 and first == "warming"
+        t, p, q = _poses(100)
+        for i in range(len(t)):  # while the kernels compile
+            client.put("mocap/cold/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP,
+                       congestion_control=zenoh.CongestionControl.BLOCK)
+        assert health() == "warming"
+        wait_for(lambda: health() == "ok", timeout=300, what="the kernels compiled")
+        wait_for(lambda: len(out.messages("cold")) == len(t), timeout=30, what="every pose estimated")
+        ref = posedot.estimate(t, p, q, mode="causal")
+        assert [m["t"] for m in out.messages("cold")] == t.tolist()
+        np.testing.assert_allclose([m["v"] for m in out.messages("cold")], ref.v, rtol=0, atol=1e-9)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=60)
+        client.close()

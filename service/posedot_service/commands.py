@@ -20,6 +20,7 @@ def add_service_commands(sub, positive, input_args) -> None:
     _add_replay(sub, positive, input_args)
     _add_query(sub, positive)
     _add_watch(sub, positive)
+    _add_status(sub)
 
 
 def _add_serve(sub, positive) -> None:
@@ -85,6 +86,38 @@ def _add_watch(sub, positive) -> None:
     wt.add_argument("--prefix", default="posedot")
     _client_args(wt)
     wt.set_defaults(func=cmd_watch)
+
+
+def _add_status(sub) -> None:
+    st = sub.add_parser("status", help="ask every running instance for its health: exit 0 if all are ok, 3 if one is not")
+    st.add_argument("--instance", help="only this instance (its [instance] name); empty: every one")
+    st.add_argument("--prefix", default="posedot")
+    st.add_argument("--json", action="store_true", help="print the @status replies as JSON lines")
+    _client_args(st)
+    st.set_defaults(func=cmd_status)
+
+
+def cmd_status(args) -> int:
+    """For a supervisor's healthcheck, and for people: each instance's health in a line."""
+    import json
+
+    from .tools import statuses
+
+    def work(session) -> int:
+        replies = [r for r in statuses(session, args.prefix) if not args.instance or r["instance"] == args.instance]
+        if not replies:
+            print(f"posedot status: no @status reply{f' from instance {args.instance!r}' if args.instance else ''}", file=sys.stderr)
+            return EXIT_NO_SERVICE
+        for r in sorted(replies, key=lambda r: r["instance"]):
+            if args.json:
+                print(json.dumps(r))
+            else:
+                q = r["queue"]
+                print(f"{r['instance']}: {r['health']}, up {r['uptime_s']:.0f} s, {len(r['bodies'])} bodies, "
+                      f"queue {q['depth']} (dropped {q['dropped']})")
+        return 0 if all(r["health"] == "ok" for r in replies) else 3
+
+    return _with_session(args, "status", work)
 
 
 def cmd_serve(args) -> int:

@@ -1,19 +1,22 @@
 """Service settings: a TOML file validated by pydantic, with POSEDOT_... environment overrides.
 
-POSEDOT_<SECTION>__<KEY>=value overrides [section] key (values are parsed as
-JSON when they can be, so POSEDOT_ESTIMATOR__MODES='["causal"]' works).
+POSEDOT_<SECTION>__<KEY>=value overrides [section] key, read by pydantic-settings:
+lists and tables as JSON (POSEDOT_ESTIMATOR__MODES='["causal"]'), everything else as
+the text it is (POSEDOT_INSTANCE=42 is the name "42").
 """
 
 from __future__ import annotations
 
-import json
 import os
+import re
 import socket
 import tomllib
 from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
+from pydantic_settings import EnvSettingsSource
+from pydantic_settings import SettingsError as SourceError
 
 
 class _Section(BaseModel):
@@ -161,7 +164,7 @@ class WatchdogSettings(_Section):
 
 class Settings(_Section):
     instance: str = Field(default_factory=lambda: f"{socket.gethostname()}-{os.getpid()}")
-    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"  # any case
     zenoh: ZenohSettings = ZenohSettings()
     input: InputSettings = InputSettings()
     ros2: Ros2Settings = Ros2Settings()
@@ -172,6 +175,11 @@ class Settings(_Section):
     watchdog: WatchdogSettings = WatchdogSettings()
     imu: dict[str, ImuSettings] = {}  # body name (or "*") -> virtual IMU
 
+    @field_validator("log_level", mode="before")
+    @classmethod
+    def _upper(cls, v):
+        return v.upper() if isinstance(v, str) else v
+
     @field_validator("instance")
     @classmethod
     def _chunk(cls, v: str) -> str:
@@ -181,24 +189,45 @@ class Settings(_Section):
 
 
 class SettingsError(ValueError):
-    """A bad setting; the message names it."""
+    """A bad setting; the message names it (the file's key, or the environment variable)."""
 
 
-def _env_overrides(env) -> dict:
-    out: dict = {}
-    for name, raw in env.items():
-        if not name.startswith("POSEDOT_") or name == "POSEDOT_CONFIG":
+ENV_PREFIX = "POSEDOT_"
+
+
+class _Environment(EnvSettingsSource):
+    """pydantic-settings' environment source over a given mapping (os.environ, or a test's)."""
+
+    def __init__(self, settings_cls, environ):
+        self._environ = environ  # read by _load_env_vars, which the base's __init__ calls
+        super().__init__(settings_cls, case_sensitive=False, env_prefix=ENV_PREFIX, env_nested_delimiter="__")
+
+    def _load_env_vars(self):
+        return {k.lower(): v for k, v in self._environ.items() if k.upper() != "POSEDOT_CONFIG"}
+
+
+def _unknown(environ) -> list[str]:
+    """POSEDOT_ variables that name no setting (a typo would otherwise be ignored)."""
+    bad = []
+    for name in environ:
+        if not name.upper().startswith(ENV_PREFIX) or name.upper() == "POSEDOT_CONFIG":
             continue
-        path = name[len("POSEDOT_") :].lower().split("__")
-        try:
-            value = json.loads(raw)
-        except ValueError:
-            value = raw
-        node = out
-        for part in path[:-1]:
-            node = node.setdefault(part, {})
-        node[path[-1]] = value
-    return out
+        model, parts = Settings, name[len(ENV_PREFIX) :].lower().split("__")
+        for k, part in enumerate(parts):
+            if model is None or part not in model.model_fields:
+                bad.append(name)
+                break
+            ann = model.model_fields[part].annotation
+            if part == "imu" and model is Settings:  # a dict of bodies: POSEDOT_IMU__<BODY>__LEVER_ARM
+                model = ImuSettings if len(parts) == k + 3 else None
+                if model is not None and parts[k + 2] not in ImuSettings.model_fields:
+                    bad.append(name)
+                break
+            model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+            if model is None and k < len(parts) - 1:
+                bad.append(name)
+                break
+    return bad
 
 
 def _merge(base: dict, extra: dict) -> dict:
@@ -208,8 +237,15 @@ def _merge(base: dict, extra: dict) -> dict:
     return out
 
 
+def _env_name(loc, environ) -> str | None:
+    """The environment variable that set the setting at loc, if one did."""
+    name = ENV_PREFIX + "__".join(str(p) for p in loc).upper()
+    return next((k for k in environ if k.upper() == name), None)
+
+
 def load_settings(path: str | Path | None = None, env=None) -> Settings:
-    """Settings from a TOML file (optional) and the environment; SettingsError names what is wrong."""
+    """Settings from a TOML file (optional) and the environment (POSEDOT_<SECTION>__<KEY>, over the file);
+    SettingsError names what is wrong: the file's setting, or the environment variable."""
     env = os.environ if env is None else env
     data: dict = {}
     if path is not None:
@@ -219,14 +255,24 @@ def load_settings(path: str | Path | None = None, env=None) -> Settings:
             raise SettingsError(f"{path}: {exc.strerror or exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise SettingsError(f"{path}: not valid TOML: {exc}") from None
-    data = _merge(data, _env_overrides(env))
+    unknown = _unknown(env)
+    if unknown:
+        raise SettingsError(f"{unknown[0]}: no such setting (POSEDOT_<SECTION>__<KEY>, as in config/posedot.toml)")
+    try:
+        data = _merge(data, _Environment(Settings, env)())
+    except SourceError as exc:  # pydantic-settings': a list or table that is not JSON
+        field = re.search(r'field "(\w+)"', str(exc))
+        names = [k for k in env if field and k.upper().startswith(ENV_PREFIX + field.group(1).upper())]
+        raise SettingsError(f"{' or '.join(names) or 'environment'}: not valid JSON; lists and tables are written as JSON, "
+                            f"e.g. POSEDOT_ESTIMATOR__MODES='[\"causal\"]'") from None
     try:
         return Settings.model_validate(data)
     except ValidationError as exc:
         lines = []
         for err in exc.errors():
-            where = ".".join(str(p) for p in err["loc"])
-            got = f" (got {err['input']!r})" if "input" in err and not isinstance(err["input"], dict) else ""
-            lines.append(f"setting {where}: {err['msg']}{got}")
+            var = _env_name(err["loc"], env)
+            where = f"{var}={env[var]!r}" if var else "setting " + ".".join(str(p) for p in err["loc"])
+            got = f" (got {err['input']!r})" if not var and "input" in err and not isinstance(err["input"], dict) else ""
+            lines.append(f"{where}: {err['msg']}{got}")
         src = f"{path}: " if path else ""
         raise SettingsError(src + "; ".join(lines)) from None

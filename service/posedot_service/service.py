@@ -70,11 +70,12 @@ class Service:
         self._threads: list[threading.Thread] = []
         self._running = threading.Event()
         self._token = None  # the liveliness token, withdrawn when unhealthy
+        self.warm = threading.Event()  # the kernels are compiled: estimation may start
 
     # -- lifecycle ------------------------------------------------------------
     def start(self) -> None:
         s, z = self.settings, self.session
-        warm_up()
+        threading.Thread(target=self._warm_up, name="posedot-warmup", daemon=True).start()
         if s.ros2.publish:
             self.ros = Ros2Output(s.ros2, z)
         self._running.set()
@@ -133,7 +134,20 @@ class Service:
 
     @property
     def health(self) -> str:
-        return "ok" if self.watchdog.failure is None else f"unhealthy: {self.watchdog.failure}"
+        if self.watchdog.failure is not None:
+            return f"unhealthy: {self.watchdog.failure}"
+        return "ok" if self.warm.is_set() else "warming"
+
+    def _warm_up(self) -> None:
+        """Compiles the kernels (seconds on a cold cache) while zenoh and @status already run; input waits in the queue."""
+        started = time.monotonic()
+        try:
+            warm_up()
+        except Exception:  # noqa: BLE001 - a kernel that did not warm compiles at its first use instead
+            log.exception("warm-up failed; kernels compile at first use")
+        finally:
+            self.warm.set()
+        log.info("kernels ready in %.1f s", time.monotonic() - started)
 
     def _fail(self, reason: str) -> None:
         """Unhealthy: said in @status, the liveliness token withdrawn, the owner told (posedot serve exits)."""
@@ -172,6 +186,9 @@ class Service:
                 self.counters["dropped_queue"] += dropped
             if oversized:
                 self.counters["oversized"] += oversized
+            if not self.warm.is_set():  # kernels still compiling: the input waits in the (bounded) queue
+                self.warm.wait(_NAP_IDLE)
+                continue
             items = q.get_batch(_CYCLE_BYTES)  # bounded cycles: a backlog is worked off in steps
             if items:
                 with self.lock:  # status() reads the latency deques under it too
