@@ -28,7 +28,7 @@ offline: install
 	$(BIN)/posedot estimate tests/data/broad_15_excerpt.csv -o out/broad_15_estimates.csv --window 0.02
 	$(BIN)/posedot compare tests/data/broad_07_excerpt.csv
 	$(BIN)/posedot compare tests/data/broad_15_excerpt.csv
-	@if [ -d "$(BROAD)" ]; then for f in "$(BROAD)"/*.csv; do $(BIN)/posedot compare "$$f"; done; fi
+	@if [ -d "$(BROAD)" ]; then for f in "$(BROAD)"/*.csv; do $(BIN)/posedot compare "$$f"; $(BIN)/posedot compare "$$f" --t-offset 0; done; fi
 
 test: install
 	$(BIN)/ruff check src service tests scripts

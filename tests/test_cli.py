@@ -137,7 +137,7 @@ def test_bad_arguments():
 
 
 def test_compare_prints_gyroscope_rms():
-    proc = run("compare", DATA / "broad_07_excerpt.csv", "--window", "0.02")
+    proc = run("compare", DATA / "broad_07_excerpt.csv", "--window", "0.02", "--t-offset", "0")  # as recorded
     line = [ln for ln in proc.stdout.splitlines() if ln.strip().startswith("0.02")][0]
     rms = float(line.split()[2])
     assert 0.3 < rms < 0.4

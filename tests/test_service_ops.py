@@ -217,3 +217,25 @@ def test_a_cold_start_answers_status_at_once_and_estimates_what_arrives_while_wa
         proc.terminate()
         proc.wait(timeout=60)
         client.close()
+
+
+def test_a_client_of_a_router_waits_for_it_instead_of_exiting():
+    """config/zenoh-client.json5, started before its router (as compose may): it waits, then serves."""
+    import time
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--zenoh-config", os.path.join(ROOT, "config", "zenoh-client.json5"),
+                             "--connect", endpoint(port)], env={**os.environ, "POSEDOT_INSTANCE": "waits"}, stderr=subprocess.PIPE, text=True)
+    router = client = None
+    try:
+        time.sleep(3.0)  # no router yet: a deliberate wait, to see that it does not exit
+        assert proc.poll() is None, proc.stderr.read()
+        router = zenoh.open(config(listen=endpoint(port), mode="router"))
+        client = zenoh.open(config(connect=endpoint(port), mode="client"))
+        settle(client, timeout=30)  # its @status answers through the router
+    finally:
+        proc.terminate()
+        proc.wait(timeout=60)
+        for s in (client, router):
+            if s is not None:
+                s.close()
