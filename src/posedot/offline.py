@@ -58,7 +58,7 @@ def read_for_estimate(args, extra_columns=()):
     return table, kept, table.t[kept], p, q, present
 
 
-def too_few(args, table, est, present, kept) -> str | None:
+def too_few(args, table, est, present) -> str | None:
     """Why the estimates are too few to be a result (under --min-estimated of the rows), or None."""
     from .diagnose import median_period, smallest_window
 
@@ -99,7 +99,7 @@ def cmd_estimate(args) -> int:
         est = estimate(t, p, q, window=args.window, window_samples=args.window_samples, mode=args.mode, valid=present)
     except ValueError as exc:
         raise CommandError(str(exc)) from None
-    reason = too_few(args, table, est, present, kept)
+    reason = too_few(args, table, est, present)
     if reason is not None:
         raise CommandError(reason, EXIT_TOO_FEW)
     full = Estimates.empty(len(table.t_text), est.window, est.mode, window_samples=est.window_samples)
