@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 import posedot
-from posedot.recordings import CsvError, detect_format, read_poses
+from posedot.recordings import CsvError, detect_format, read_pose_csv, read_poses
 from posedot.synthetic import jittered_times, truth
 
-from test_cli import read, run
+from test_cli import DATA, read, run
 
 
 def _motion(n=300, seed=41):
@@ -84,3 +84,48 @@ def test_broken_recordings_name_the_format_and_line(tmp_path):
     # told the wrong format, it says what it expected
     proc = run("estimate", path, "-o", tmp_path / "o.csv", "--format", "euroc", check=False)
     assert proc.returncode == 2 and "not an EuRoC pose file" in proc.stderr
+
+
+def _tables_equal(a, b) -> bool:
+    return (a.t_text == b.t_text and a.time_column == b.time_column and np.array_equal(a.t, b.t)
+            and all(np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True) for k in ("p", "q", "present", "skipped"))
+            and a.extra.keys() == b.extra.keys() and all(np.array_equal(a.extra[k], b.extra[k], equal_nan=True) for k in a.extra))
+
+
+def test_the_fast_csv_path_reads_what_the_line_by_line_reader_reads(tmp_path, monkeypatch):
+    """numpy's loader where it can, the line-numbered reader where it cannot: the same table either way."""
+    import posedot.recordings.text as text
+    from posedot.recordings import fastcsv
+
+    ns = tmp_path / "ns.csv"
+    ns.write_bytes(b"t_ns,px,py,pz,qw,qx,qy,qz,g\r\n" + b"".join(
+        b"%d,0.%d,1,2,1,0,0,0,%d\r\n" % (1_700_000_000_123_456_789 + 5_000_000 * k, k, k) for k in range(50)))
+    dropout = tmp_path / "dropout.csv"
+    dropout.write_text("t,px,py,pz,qw,qx,qy,qz\n0.0,0,0,0,1,0,0,0\n0.01,nan,nan,nan,nan,nan,nan,nan\n0.02,1,0,0,1,0,0,0\n")
+    empty_field = tmp_path / "empty.csv"  # the loader refuses empty fields: the other reader takes the file
+    empty_field.write_text("t,px,py,pz,qw,qx,qy,qz\n0.0,0,0,0,1,0,0,0\n0.01,,,,,,,\n0.02,1,0,0,1,0,0,0\n")
+    cases = [(DATA / "broad_07_excerpt.csv", ("gx", "gy", "gz")), (DATA / "broad_15_excerpt.csv", ()), (ns, ("g",)), (dropout, ()), (empty_field, ())]
+    taken = []
+    real = fastcsv.read_fast
+    monkeypatch.setattr(text, "read_fast", lambda *a: taken.append(real(*a)) or taken[-1])
+    fast = [read_pose_csv(path, extra_columns=extra) for path, extra in cases]
+    assert [t is not None for t in taken] == [True, True, True, True, False]
+    monkeypatch.setattr(text, "read_fast", lambda *a: None)
+    for (path, extra), got in zip(cases, fast):
+        assert _tables_equal(got, read_pose_csv(path, extra_columns=extra)), path
+    assert fast[2].t.dtype == np.int64 and fast[2].t[0] == 1_700_000_000_123_456_789  # int ns exactly
+
+
+def test_a_bad_row_is_still_named_by_its_line_after_the_fast_path_declines(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,px,py,pz,qw,qx,qy,qz\n0.0,0,0,0,1,0,0,0\n0.01,0,abc,0,1,0,0,0\n")
+    with pytest.raises(CsvError, match="line 3: column py: 'abc' is not a number"):
+        read_pose_csv(bad)
+    inf = tmp_path / "inf.csv"
+    inf.write_text("t,px,py,pz,qw,qx,qy,qz\n0.0,0,0,0,1,0,0,0\n0.01,0,inf,0,1,0,0,0\n")
+    with pytest.raises(CsvError, match="line 3"):
+        read_pose_csv(inf)
+    back = tmp_path / "back.csv"
+    back.write_text("t,px,py,pz,qw,qx,qy,qz\n0.0,0,0,0,1,0,0,0\n0.02,0,0,0,1,0,0,0\n0.01,0,0,0,1,0,0,0\n")
+    with pytest.raises(CsvError, match="line 4: t 0.01 does not increase on line 3"):
+        read_pose_csv(back)

@@ -147,7 +147,8 @@ def finish(path, spec, t_text, t_vals, poses, present, extra_vals, bad, lines, o
         bad.setdefault(int(k), f"line {lines[k]}: " + problem_message(str(reason[k]), p[k], q[k], norm[k]))
     # times must increase over the rows kept; a skipped row does not count
     last = None
-    for k in range(n):
+    in_order = not bad and (n < 2 or bool(np.all(t[1:] > t[:-1])))  # the usual file: no row to look at one by one
+    for k in range(0 if in_order else n):
         if k in bad:
             continue
         if last is not None and not t[k] > t[last]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 
+from .fastcsv import read_fast
 from .table import POSE_COLUMNS, CsvError, PoseTable, Spec, is_float, open_text, parse_rows
 
 
@@ -45,6 +46,9 @@ def read_pose_csv(path, quat_order: str | None = None, on_error: str = "raise", 
             extra_names=list(extra_columns),
             width=len(header),
         )
+        fast = read_fast(path, spec, on_error)
+        if fast is not None:
+            return fast
         rows = ((reader.line_num, row) for row in reader)
         return parse_rows(path, rows, spec, bar, on_error)
 
