@@ -129,3 +129,27 @@ def test_a_bad_row_is_still_named_by_its_line_after_the_fast_path_declines(tmp_p
     back.write_text("t,px,py,pz,qw,qx,qy,qz\n0.0,0,0,0,1,0,0,0\n0.02,0,0,0,1,0,0,0\n0.01,0,0,0,1,0,0,0\n")
     with pytest.raises(CsvError, match="line 4: t 0.01 does not increase on line 3"):
         read_pose_csv(back)
+
+
+def test_the_compiled_formatter_writes_what_printf_writes():
+    """Ten significant digits as %.10g: the same text, or (at a rounding tie) one unit off in the tenth digit."""
+    from posedot.recordings.fastformat import format_rows
+
+    rng = np.random.default_rng(7)
+    vals = np.concatenate([rng.standard_normal((3000, 4)) * 10.0 ** rng.integers(-320, 308, (3000, 4)),
+                           rng.standard_normal((3000, 4)) * 10.0 ** rng.integers(-6, 12, (3000, 4))])
+    vals[:3] = [[np.nan, np.inf, -np.inf, -0.0], [0.0, 1e10, 9999999999.5, 1e-4], [1.7976931348623157e308, 5e-324, 0.1, 123456789012.0]]
+    ints = rng.integers(-5, 10**6, (len(vals), 2))
+    lead = [f"{k * 0.001:.6f}" for k in range(len(vals))]
+    lines = format_rows(lead, ints, vals).decode().splitlines()
+    assert len(lines) == len(vals)
+    same = 0
+    for k, line in enumerate(lines):
+        fields = line.split(",")
+        assert fields[0] == lead[k] and [int(x) for x in fields[1:3]] == ints[k].tolist()
+        for text, v in zip(fields[3:], vals[k]):
+            ref = "%.10g" % v
+            same += text == ref
+            if text != ref:
+                assert ("e" in text) == ("e" in ref) and abs(float(text) - v) <= 1.5e-10 * abs(v), (text, ref)
+    assert same >= 0.999 * vals.size

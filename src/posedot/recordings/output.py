@@ -9,6 +9,7 @@ import numpy as np
 
 from ..batch import Estimates
 from ..imu import ImuReading
+from .fastformat import format_rows
 from .table import PoseTable, progress
 
 
@@ -34,16 +35,14 @@ def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading 
     if imu is not None:
         blocks += [imu.accel, imu.gyro]
     values = np.concatenate(blocks, axis=1)
-    fmt = ["%d", "%d"] + ["%.10g"] * (values.shape[1] - 2)
     header = ",".join(output_columns(table.time_name, imu is not None))
-    chunk = 20000
+    ints = values[:, :2].astype(np.int64)  # valid, n
+    chunk = 100_000  # rows formatted at once: ~40 MB of text
     to_stream = hasattr(path, "write")  # a text stream such as sys.stdout: written, not closed
     with (nullcontext(path) if to_stream else open(path, "w", newline="")) as fh, \
             progress(len(values), "estimates" if to_stream else Path(path).name) as bar:
         bar.unit, bar.unit_scale = "row", False
         fh.write(header + "\n")
         for a in range(0, len(values), chunk):
-            rows = values[a : a + chunk]
-            lines = [",".join((tt, *(f % v for f, v in zip(fmt, r)))) for tt, r in zip(table.t_text[a : a + chunk], rows.tolist())]
-            fh.write("\n".join(lines) + "\n")
-            bar.update(len(rows))
+            fh.write(format_rows(table.t_text[a : a + chunk], ints[a : a + chunk], values[a : a + chunk, 2:]).decode())
+            bar.update(min(chunk, len(values) - a))
