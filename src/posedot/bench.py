@@ -122,6 +122,35 @@ def bench_literal(repeat: int, quick: bool) -> dict:
     return {"poses": n, "window_samples": 101, "posedot_s": m["posedot"], "literal_s": m["literal"], "speedup": m["literal"] / m["posedot"]}
 
 
+def bench_csv(repeat: int, quick: bool) -> dict:
+    """`posedot estimate` of a CSV, read to written, against the estimate alone, on the same poses."""
+    import contextlib
+    import io
+    import os
+    import tempfile
+
+    from .cli import main as cli_main
+    from .recordings.fastformat import format_rows
+
+    n = 100_000 if quick else 1_000_000
+    t = jittered_times(n, 1000.0, seed=4)
+    tr = truth(t)
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = os.path.join(tmp, "poses.csv"), os.path.join(tmp, "estimates.csv")
+        with open(src, "wb") as fh:
+            fh.write(b"t,px,py,pz,qw,qx,qy,qz\n")
+            fh.write(format_rows([f"{v:.6f}" for v in t], np.zeros((n, 0), np.int64), np.concatenate([tr["p"], tr["q"]], axis=1)))
+
+        def command():
+            with contextlib.redirect_stderr(io.StringIO()):
+                if cli_main(["estimate", src, "-o", dst, "--window", "0.02"]) != 0:
+                    raise RuntimeError("posedot estimate failed")
+
+        m = _median_times({"command": command, "estimate": lambda: estimate(t, tr["p"], tr["q"], window=0.02)}, max(1, repeat // 2))
+        size = os.path.getsize(src)
+    return {"rows": n, "bytes": size, "command_s": m["command"], "estimate_s": m["estimate"]}
+
+
 def main(args) -> int:
     repeat = max(1, args.repeat)
     result = {
@@ -130,6 +159,7 @@ def main(args) -> int:
         "streaming": bench_streaming(repeat, args.quick),
         "batch": bench_batch(repeat, args.quick),
         "literal": bench_literal(repeat, args.quick),
+        "csv": bench_csv(repeat, args.quick),
     }
     s = result["streaming"]
     print(f"streaming, per pose (median of {repeat}, {s['poses']} poses at {s['rate_hz']:g} Hz):")
@@ -150,6 +180,9 @@ def main(args) -> int:
         f"literal transcription, {lit['poses']} poses, window 0.1 s: {lit['literal_s']:.2f} s vs posedot {lit['posedot_s'] * 1e3:.2f} ms: "
         f"speed-up {lit['speedup']:.0f}x"
     )
+    c = result["csv"]
+    print(f"posedot estimate of a {c['rows']}-row CSV ({c['bytes'] / 1e6:.0f} MB), read to written, window 0.02 s: "
+          f"{c['command_s']:.2f} s, of which the estimate alone {c['estimate_s']:.2f} s (median of {max(1, repeat // 2)})")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(result, fh, indent=2)

@@ -102,9 +102,11 @@ def cmd_estimate(args) -> int:
     reason = too_few(args, table, est, present)
     if reason is not None:
         raise CommandError(reason, EXIT_TOO_FEW)
-    full = Estimates.empty(len(table.t_text), est.window, est.mode, window_samples=est.window_samples)
-    for name in ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha", "n", "valid"):
-        getattr(full, name)[kept] = getattr(est, name)
+    full = est  # one row per input row already, unless rows were skipped
+    if len(kept) < len(table.t_text):
+        full = Estimates.empty(len(table.t_text), est.window, est.mode, window_samples=est.window_samples)
+        for name in ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha", "n", "valid"):
+            getattr(full, name)[kept] = getattr(est, name)
     write_estimates_csv(sys.stdout if args.output == "-" else args.output, table, full, imu.measure(full) if imu else None)
     n = len(table.t_text)
     dropouts = int((~table.present & ~table.skipped).sum())

@@ -62,7 +62,8 @@ def _put_g10(out, at, x, digits, pow10):
     if x == 0:
         out[at] = 48
         return at + 1
-    e = int(math.floor(math.log10(x)))
+    _, binary = math.frexp(x)  # x = m 2^binary, 0.5 <= m < 1: the decimal exponent to within one
+    e = int(math.floor((binary - 1) * 0.30102999566398120))
     d = _ten_digits(x, e, pow10)
     if d >= 10_000_000_000:
         e += 1
@@ -70,9 +71,11 @@ def _put_g10(out, at, x, digits, pow10):
     elif d < 1_000_000_000:
         e -= 1
         d = _ten_digits(x, e, pow10)
+    u = np.uint64(d)  # unsigned: // and % without Python's sign rules
+    ten = np.uint64(10)
     for k in range(9, -1, -1):
-        digits[k] = 48 + d % 10
-        d //= 10
+        digits[k] = np.uint8(48) + np.uint8(u % ten)
+        u //= ten
     n = 10
     while n > 1 and digits[n - 1] == 48:
         n -= 1
@@ -114,7 +117,7 @@ def _put_g10(out, at, x, digits, pow10):
     return _put_int(out, at, abs(e))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rows(lead, lead_at, ints, floats, out, pow10):
     """Row r: lead[lead_at[r]:lead_at[r+1] - 1], then its ints and floats, comma-separated, then a newline."""
     at = 0
@@ -154,3 +157,9 @@ def format_rows(lead: list[str], ints: np.ndarray, floats: np.ndarray) -> bytes:
     out = np.empty(size, np.uint8)
     end = _rows(lead_bytes, lead_at, ints, floats, out, _POW10)
     return out[:end].tobytes()
+
+
+def format_rows_parallel(lead: list[str], ints: np.ndarray, floats: np.ndarray, pool) -> list:
+    """format_rows in halves on a thread pool (the compiled loop releases the GIL): [future bytes, ...] in order."""
+    half = (len(floats) + 1) // 2
+    return [pool.submit(format_rows, lead[a:b], ints[a:b], floats[a:b]) for a, b in ((0, half), (half, len(floats)))]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -9,7 +10,7 @@ import numpy as np
 
 from ..batch import Estimates
 from ..imu import ImuReading
-from .fastformat import format_rows
+from .fastformat import format_rows_parallel
 from .table import PoseTable, progress
 
 
@@ -38,11 +39,26 @@ def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading 
     header = ",".join(output_columns(table.time_name, imu is not None))
     ints = values[:, :2].astype(np.int64)  # valid, n
     chunk = 100_000  # rows formatted at once: ~40 MB of text
-    to_stream = hasattr(path, "write")  # a text stream such as sys.stdout: written, not closed
-    with (nullcontext(path) if to_stream else open(path, "w", newline="")) as fh, \
+    to_stream = hasattr(path, "write")  # a text stream such as sys.stdout: written to, not closed
+    with (nullcontext(path) if to_stream else open(path, "wb")) as fh, ThreadPoolExecutor(2) as pool, \
             progress(len(values), "estimates" if to_stream else Path(path).name) as bar:
         bar.unit, bar.unit_scale = "row", False
-        fh.write(header + "\n")
+        write = _binary_writer(fh)
+        write((header + "\n").encode())
         for a in range(0, len(values), chunk):
-            fh.write(format_rows(table.t_text[a : a + chunk], ints[a : a + chunk], values[a : a + chunk, 2:]).decode())
+            for part in format_rows_parallel(table.t_text[a : a + chunk], ints[a : a + chunk], values[a : a + chunk, 2:], pool):
+                write(part.result())
             bar.update(min(chunk, len(values) - a))
+        if to_stream and hasattr(fh, "buffer"):
+            fh.buffer.flush()
+
+
+def _binary_writer(fh):
+    """Where bytes go: the file itself, a text stream's buffer (sys.stdout), or else decoded into the text stream."""
+    if "b" in getattr(fh, "mode", ""):
+        return fh.write
+    buffer = getattr(fh, "buffer", None)
+    if buffer is not None:
+        fh.flush()
+        return buffer.write
+    return lambda data: fh.write(data.decode())
