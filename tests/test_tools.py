@@ -185,3 +185,13 @@ def test_replay_sends_what_the_service_reads(tmp_path):
         client.close()
         service.stop()
         server.close()
+
+
+def test_status_is_a_healthcheck(live):
+    service, client, ep = live
+    proc = cli("status", "--connect", ep)
+    assert proc.returncode == 0 and proc.stdout.startswith(f"{service.settings.instance}: ok"), proc.stderr
+    proc = cli("status", "--connect", ep, "--instance", service.settings.instance, "--json")
+    assert proc.returncode == 0 and json.loads(proc.stdout)["health"] == "ok"
+    proc = cli("status", "--connect", ep, "--instance", "nobody")
+    assert proc.returncode == 1 and "no @status reply from instance 'nobody'" in proc.stderr
