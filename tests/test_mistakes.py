@@ -195,3 +195,33 @@ def test_compare_finds_the_gyroscope_lag_and_reports_sigma_coverage():
     rms, coverage = _compare_row(auto.stdout, "0.02")
     assert -6.0 < offset < -2.5  # BROAD's gyroscope lags the mocap by about 4.3 ms
     assert rms < 0.5 * rms_raw and coverage > coverage_raw
+
+
+def test_the_suggested_window_works_with_dropouts(tmp_path):
+    t, p, q = spin_z(rate=100.0)
+    src = tmp_path / "drop.csv"
+    with open(src, "w") as fh:
+        fh.write(",".join(HEADER) + "\n")
+        for k in range(len(t)):
+            pose = ["nan"] * 7 if k % 12 >= 10 else [repr(float(v)) for v in (*p[k], *q[k])]  # 10 poses, 2 dropouts
+            fh.write(",".join([repr(float(t[k])), *pose]) + "\n")
+    proc = run("estimate", src, "-o", tmp_path / "o.csv", "--window", "0.01", check=False)
+    assert proc.returncode == 3 and "try --window" in proc.stderr
+    suggested = re.search(r"try --window (\S+?)\. Nothing", proc.stderr).group(1)
+    run("estimate", src, "-o", tmp_path / "o.csv", "--window", suggested)
+    with open(src, "w") as fh:  # every other pose lost: no window can hold 3 samples, and it says so
+        fh.write(",".join(HEADER) + "\n")
+        for k in range(len(t)):
+            pose = ["nan"] * 7 if k % 2 else [repr(float(v)) for v in (*p[k], *q[k])]
+            fh.write(",".join([repr(float(t[k])), *pose]) + "\n")
+    proc = run("estimate", src, "-o", tmp_path / "o.csv", "--window", "0.03", check=False)
+    assert proc.returncode == 3 and "no window estimates most rows" in proc.stderr and "try --window" not in proc.stderr
+
+
+def test_plot_reads_an_estimate_file_in_another_time_unit(tmp_path):
+    pytest.importorskip("matplotlib")
+    t, p, q = spin_z()
+    src = tmp_path / "ms.csv"
+    write_poses(src, [repr(float(v * 1e3)) for v in t], p, q)
+    run("estimate", src, "-o", tmp_path / "e.csv", "--time-unit", "ms", "--window", "0.05")
+    run("plot", tmp_path / "e.csv", "-o", tmp_path / "e.png")

@@ -153,3 +153,25 @@ def test_the_compiled_formatter_writes_what_printf_writes():
             if text != ref:
                 assert ("e" in text) == ("e" in ref) and abs(float(text) - v) <= 1.5e-10 * abs(v), (text, ref)
     assert same >= 0.999 * vals.size
+
+
+def test_the_fast_path_leaves_nan_times_and_comment_marks_to_the_line_by_line_reader(tmp_path):
+    nan_time = tmp_path / "nan.csv"
+    nan_time.write_text("t,px,py,pz,qw,qx,qy,qz\nnan,0,0,0,1,0,0,0\n" + "".join(f"0.0{k},0,0,0,1,0,0,0\n" for k in range(1, 6)))
+    with pytest.raises(CsvError, match="line 2: t 'nan' is not a finite number of seconds"):
+        read_pose_csv(nan_time)
+    tab = read_pose_csv(nan_time, on_error="skip")
+    assert tab.skipped.tolist() == [True, False, False, False, False, False]
+    hashed = tmp_path / "hash.csv"
+    hashed.write_text("px,py,pz,qw,qx,qy,qz,t\n0,0,0,1,0,0,0,0.01#c\n0,0,0,1,0,0,0,0.02\n")
+    with pytest.raises(CsvError, match="line 2"):
+        read_pose_csv(hashed)
+    with pytest.raises(ValueError, match="on_error"):
+        read_pose_csv(DATA / "broad_15_excerpt.csv", on_error="bogus")
+
+
+def test_a_time_text_with_a_line_break_still_gives_one_line_per_row():
+    from posedot.recordings.fastformat import format_rows
+
+    lines = format_rows(["1.0", "2.\n0", "3.0"], np.zeros((3, 1), np.int64), np.ones((3, 2))).decode().splitlines()
+    assert lines == ["1.0,0,1,1", "2. 0,0,1,1", "3.0,0,1,1"]

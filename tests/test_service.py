@@ -31,7 +31,7 @@ def lab(tmp_path):
         # tests that count every live state run with congestion "block" (nothing dropped on a loaded
         # machine); the tests of "drop", the default, say so
         env = {"OUTPUT__CONGESTION_CONTROL": "block", **(env or {})}
-        env = {f"POSEDOT_{k.upper()}": v for k, v in env.items()}
+        env = {"POSEDOT_" + (k if k.startswith("IMU__") else k.upper()): v for k, v in env.items()}  # a body name keeps its case
         port = free_port()
         settings = load_settings(env={"POSEDOT_INSTANCE": f"test{port}", **env})
         srv_session = zenoh.open(config(listen=endpoint(port), service=True))  # as `posedot serve` opens it
@@ -354,7 +354,7 @@ def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
     from posedot_service import ros2
 
     ts = get_typestore(Stores.ROS2_JAZZY)
-    service, client = lab({"ROS2__PUBLISH": "true", "ESTIMATOR__MODES": '["causal"]', "IMU__R1__LEVER_ARM": "[0.1, 0, 0]"})
+    service, client = lab({"ROS2__PUBLISH": "true", "ESTIMATOR__MODES": '["causal"]', "IMU__r1__LEVER_ARM": "[0.1, 0, 0]"})
     got = {}
 
     def on(sample):

@@ -239,3 +239,8 @@ def test_a_client_of_a_router_waits_for_it_instead_of_exiting():
         for s in (client, router):
             if s is not None:
                 s.close()
+
+
+def test_an_imu_from_the_environment_keeps_its_body_name_as_written():
+    s = load_settings(env={"POSEDOT_IMU__Drone1__LEVER_ARM": "[0.1, 0, 0]", "POSEDOT_IMU__drone2__GRAVITY": "9.8"})
+    assert s.imu["Drone1"].lever_arm == (0.1, 0.0, 0.0) and s.imu["drone2"].gravity == 9.8 and set(s.imu) == {"Drone1", "drone2"}

@@ -30,7 +30,7 @@ def cli(*args, timeout=300):
 @pytest.fixture
 def live():
     port = free_port()
-    env = {"POSEDOT_INSTANCE": f"tools{port}", "POSEDOT_IMU__BROAD__LEVER_ARM": "[0, 0, 0]", "POSEDOT_HISTORY__QUERY_CAP": "100000",
+    env = {"POSEDOT_INSTANCE": f"tools{port}", "POSEDOT_IMU__broad__LEVER_ARM": "[0, 0, 0]", "POSEDOT_HISTORY__QUERY_CAP": "100000",
            # these tests count every live state of a full-speed replay: block, not drop, on a loaded machine
            "POSEDOT_OUTPUT__CONGESTION_CONTROL": "block"}
     server = zenoh.open(config(listen=endpoint(port), service=True))

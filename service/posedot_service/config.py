@@ -7,6 +7,7 @@ the text it is (POSEDOT_INSTANCE=42 is the name "42").
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import socket
@@ -203,7 +204,25 @@ class _Environment(EnvSettingsSource):
         super().__init__(settings_cls, case_sensitive=False, env_prefix=ENV_PREFIX, env_nested_delimiter="__")
 
     def _load_env_vars(self):
-        return {k.lower(): v for k, v in self._environ.items() if k.upper() != "POSEDOT_CONFIG"}
+        return {k.lower(): v for k, v in self._environ.items() if k.upper() != "POSEDOT_CONFIG" and not k.upper().startswith(_IMU_PREFIX)}
+
+
+_IMU_PREFIX = ENV_PREFIX + "IMU__"
+
+
+def _imu_from_env(environ) -> dict:
+    """POSEDOT_IMU__<body>__<KEY>: read here, not by the case-insensitive source, so that the body keeps its case."""
+    out: dict = {}
+    for name, raw in environ.items():
+        if not name.upper().startswith(_IMU_PREFIX):
+            continue
+        body, _, key = name[len(_IMU_PREFIX) :].rpartition("__")
+        try:
+            value = json.loads(raw)
+        except ValueError:
+            value = raw
+        out.setdefault(body, {})[key.lower()] = value
+    return out
 
 
 def _unknown(environ) -> list[str]:
@@ -260,6 +279,9 @@ def load_settings(path: str | Path | None = None, env=None) -> Settings:
         raise SettingsError(f"{unknown[0]}: no such setting (POSEDOT_<SECTION>__<KEY>, as in config/posedot.toml)")
     try:
         data = _merge(data, _Environment(Settings, env)())
+        imu = _imu_from_env(env)
+        if imu:
+            data = _merge(data, {"imu": imu})
     except SourceError as exc:  # pydantic-settings': a list or table that is not JSON
         field = re.search(r'field "(\w+)"', str(exc))
         names = [k for k in env if field and k.upper().startswith(ENV_PREFIX + field.group(1).upper())]

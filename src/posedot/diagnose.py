@@ -35,13 +35,13 @@ def smallest_window(t, present=None, mode: str = "centered", min_samples: int = 
     Tries multiples of the median period on the first rows; None if even 64 periods do not do it.
     """
     present = np.ones(len(t), bool) if present is None else np.asarray(present, bool)
-    t = np.asarray(t)[present][:_PROBE_ROWS]
-    period = median_period(t)
-    if not (len(t) >= min_samples and period > 0):
+    t, present = np.asarray(t)[:_PROBE_ROWS], present[:_PROBE_ROWS]  # dropouts kept: they split windows, as in the estimate
+    period = median_period(t, present)
+    if not (present.sum() >= min_samples and period > 0):
         return None
     p, q = np.zeros((len(t), 3)), np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 1))
     for k in _STEPS:
         window = _round_up(k * period)
-        if estimate(t, p, q, window=window, mode=mode, min_samples=min_samples).valid.mean() >= want:
+        if estimate(t, p, q, window=window, mode=mode, min_samples=min_samples, valid=present).valid[present].mean() >= want:
             return window
     return None

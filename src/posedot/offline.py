@@ -81,7 +81,8 @@ def too_few(args, table, est, present) -> str | None:
             best = smallest_window(est.t, present, args.mode)
             used = est.window
             msg += f"; a window of {used:g} s holds too few" + (f"; the smallest that estimates most rows is {best:g} s: try --window {best:g}"
-                                                               if best is not None else "")
+                                                               if best is not None else
+                                                               "; no window estimates most rows: dropouts or gaps leave pieces of fewer than 3 samples")
     return msg + ". Nothing written."
 
 

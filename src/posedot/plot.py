@@ -41,11 +41,15 @@ def _read_columns(path) -> dict[str, np.ndarray]:
 
 
 def _time(cols: dict, path) -> np.ndarray:
+    """Seconds from the time column: t, or t_ns, t_us, t_ms (as posedot estimate writes them with --time-unit)."""
+    from .recordings import NS_PER
+
     if "t" in cols:
         return cols["t"]
-    if "t_ns" in cols:
-        return cols["t_ns"] * 1e-9
-    raise ValueError(f"{path}: no t or t_ns column")
+    for unit, ns in NS_PER.items():
+        if f"t_{unit}" in cols:
+            return cols[f"t_{unit}"] * (ns * 1e-9)
+    raise ValueError(f"{path}: no time column (t, t_ns, t_us or t_ms)")
 
 
 def rms_against(result: dict, reference: dict, ours: str, theirs: str, offset: float, max_diff: float):

@@ -14,8 +14,11 @@ from .table import PoseTable, Spec, finish
 
 def read_fast(path, spec: Spec, on_error: str) -> PoseTable | None:
     """The table of a plain posedot CSV (one header line), or None: read it line by line instead."""
+    if on_error not in ("raise", "skip"):
+        raise ValueError(f"on_error must be 'raise' or 'skip', not {on_error!r}")
     try:
-        data = open(path, "rb").read()
+        with open(path, "rb") as fh:
+            data = fh.read()
     except OSError:
         return None
     lines = data.split(b"\n")
@@ -27,13 +30,14 @@ def read_fast(path, spec: Spec, on_error: str) -> PoseTable | None:
     ns = spec.time_column == "t_ns"
     cols = list(spec.pose_index) + list(spec.extra_index) + ([] if ns else [spec.time_index])
     try:
-        values = np.loadtxt(path, delimiter=",", skiprows=1, usecols=cols, dtype=np.float64, ndmin=2, encoding="utf-8")
-        t = np.loadtxt(path, delimiter=",", skiprows=1, usecols=[spec.time_index], dtype=np.int64, ndmin=1) if ns else values[:, -1]
+        values = np.loadtxt(path, delimiter=",", skiprows=1, usecols=cols, dtype=np.float64, ndmin=2, encoding="utf-8", comments=None)
+        t = (np.loadtxt(path, delimiter=",", skiprows=1, usecols=[spec.time_index], dtype=np.int64, ndmin=1, comments=None)
+             if ns else values[:, -1])
         widths = {r.count(b",") for r in rows}
     except (ValueError, OverflowError):
         return None
-    if widths != {spec.width - 1} or len(values) != len(rows) or np.isinf(values).any():
-        return None
+    if widths != {spec.width - 1} or len(values) != len(rows) or np.isinf(values).any() or not np.isfinite(t).all():
+        return None  # a NaN time, like any bad row, is the line-numbered reader's to name
     ti = spec.time_index
     t_text = [r.split(b",", ti + 1)[ti].strip().decode() for r in rows]
     poses = values[:, :7]

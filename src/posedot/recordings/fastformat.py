@@ -145,6 +145,8 @@ def _rows(lead, lead_at, ints, floats, out, pow10):
 def format_rows(lead: list[str], ints: np.ndarray, floats: np.ndarray) -> bytes:
     """The CSV lines of rows: lead[r] as written, then ints[r] and floats[r] (%.10g), comma-separated."""
     joined = "\n".join(lead).encode()  # one encode; the separators mark where each lead ends
+    if joined.count(b"\n") != max(len(lead) - 1, 0) or b"\r" in joined:  # a time text holding a line break (a quoted CSV field)
+        joined = "\n".join(s.replace("\r", " ").replace("\n", " ") for s in lead).encode()
     lead_bytes = np.frombuffer(joined, np.uint8)
     lead_at = np.zeros(len(lead) + 1, np.int64)
     if lead:
