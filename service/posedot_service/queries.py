@@ -13,6 +13,7 @@ import zenoh
 
 import posedot
 from posedot.regression import N_OUT
+from posedot.timebase import seconds
 
 from . import wire
 from .config import Settings
@@ -22,11 +23,6 @@ log = logging.getLogger("posedot.service")
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 _JSON = zenoh.Encoding.APPLICATION_JSON
 MAX_WAITING = 64  # queries waiting for a thread; past that, a reply_err
-
-
-def key_to_s(keys):
-    a = np.asarray(keys)
-    return a.astype(np.float64) * 1e-9 if np.issubdtype(a.dtype, np.integer) else a.astype(np.float64)
 
 
 def rows_to_estimates(keys, rows, estimator, mode) -> posedot.Estimates:
@@ -39,7 +35,7 @@ def rows_to_estimates(keys, rows, estimator, mode) -> posedot.Estimates:
 
 def sample_margin(keys, samples: int) -> float:
     """Seconds that a window of this many samples spans, from the body's median step."""
-    step = np.median(np.diff(key_to_s(keys[-1000:]))) if len(keys) > 1 else 0.0
+    step = np.median(np.diff(seconds(keys[-1000:]))) if len(keys) > 1 else 0.0
     return float(samples * step) if np.isfinite(step) and step > 0 else 0.0
 
 
@@ -236,14 +232,14 @@ class Queries:
         present = rows[:, 7] > 0
         if present.sum() == 0:
             return []
-        span = float(key_to_s(keys[-1:])[0] - key_to_s(keys[:1])[0])
+        span = float(seconds(keys[-1:])[0] - seconds(keys[:1])[0])
         cap = self.settings.history.max_reestimate_span
         if span > cap:
             raise QueryLimit(f"the range holds {span:.1f} s of poses, over the server's max_reestimate_span of {cap:g} s; narrow _time")
         q = np.where(present[:, None], rows[:, 3:7], [1.0, 0, 0, 0])
         est = posedot.estimate(keys, np.nan_to_num(rows[:, :3]), q, window=opts.window, window_samples=opts.window_samples,
                                mode=opts.est_mode, valid=present, max_gap=self.settings.estimator.max_gap)
-        secs = key_to_s(keys)
+        secs = seconds(keys)
         if opts.instant is not None:
             cand = np.flatnonzero(present)
             pick = cand[np.argmin(np.abs(secs[cand] - opts.instant))] if len(cand) else None

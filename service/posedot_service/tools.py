@@ -12,6 +12,7 @@ import numpy as np
 import zenoh
 
 from posedot.recordings import output_columns, read_poses
+from posedot.timebase import seconds
 
 from . import wire
 
@@ -47,7 +48,7 @@ def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pos
         return 0
     t = tab.t[keep]
     ns = tab.time_column == "t_ns"
-    secs = t.astype(np.float64) * (1e-9 if ns else 1.0)
+    secs = seconds(t)
     period = float(np.median(np.diff(secs))) if len(secs) > 1 else 0.0
     shift_s = secs[-1] - secs[0] + period
     per_unit = 1.0 if ns else NS_PER[target["time_unit"]] * 1e-9  # float t goes out in the service's unit; t_ns is ns by name

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .batch import Estimates
+from .timebase import seconds
 
 
 @dataclass
@@ -21,7 +22,7 @@ class GyroComparison:
 
 def interior(est: Estimates, max_gap: float | None = None) -> np.ndarray:
     """Valid estimates whose centred window is not cut by a segment end (dropout, gap, file end)."""
-    t = est.t.astype(np.float64) * (1e-9 if np.issubdtype(est.t.dtype, np.integer) else 1.0)
+    t = seconds(est.t)
     present = np.isfinite(est.q).all(axis=1)
     max_gap = est.window if max_gap is None else max_gap
     n = len(t)

@@ -7,14 +7,10 @@ import math
 import numpy as np
 
 from .batch import estimate
+from .timebase import seconds
 
 _STEPS = (2, 2.5, 3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 32, 40, 50, 64)  # candidate windows, in median sample periods
 _PROBE_ROWS = 20_000  # rows the search estimates: enough for any rate, and fast
-
-
-def seconds(t) -> np.ndarray:
-    t = np.asarray(t)
-    return t.astype(np.float64) * (1e-9 if t.dtype.kind in "iu" else 1.0)
 
 
 def median_period(t, present=None) -> float:

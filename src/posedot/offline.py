@@ -125,7 +125,7 @@ def cmd_compare(args) -> int:
     from . import estimate
     from .align import estimate_offset, interpolate_at
     from .compare import compare_gyro
-    from .diagnose import seconds
+    from .timebase import seconds
 
     table, kept, t, p, q, present = read_for_estimate(args, extra_columns=args.gyro_columns)
     gyro = np.stack([table.extra[c][kept] for c in args.gyro_columns], axis=1)

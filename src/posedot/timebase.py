@@ -29,6 +29,12 @@ def as_keys(t) -> np.ndarray:
     return t.astype(np.float64, copy=False)
 
 
+def seconds(t) -> np.ndarray:
+    """Timestamps as float64 seconds (int ns / 1e9): for plots, rates and reports, not for windows."""
+    a = np.asarray(t)
+    return a.astype(np.float64) * 1e-9 if is_ns(a) else a.astype(np.float64)
+
+
 def span(seconds: float, ns: bool):
     """A duration in the units of the keys."""
     return int(round(seconds * 1e9)) if ns else float(seconds)

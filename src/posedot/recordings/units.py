@@ -6,6 +6,7 @@ import re
 
 import numpy as np
 
+from ..timebase import seconds
 from ..validation import TIME_LIMIT
 from .table import PoseTable
 
@@ -58,7 +59,7 @@ def to_si(table: PoseTable, position_unit: str = "m", time_unit: str = "s", fixe
 def implausible(table: PoseTable) -> list[str]:
     """Warnings when positions and times do not look like metres and seconds: what was seen, and the setting to say otherwise."""
     keep = table.present & ~table.skipped
-    secs = table.t[keep].astype(np.float64) * (1e-9 if table.time_column == "t_ns" else 1.0)
+    secs = seconds(table.t[keep])
     if len(secs) < 3:
         return []
     dt = np.diff(secs)
