@@ -15,6 +15,7 @@ from posedot.recordings import output_columns, read_poses
 from posedot.timebase import seconds
 
 from . import wire
+from .config import InputSettings
 
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 
@@ -27,7 +28,7 @@ def service_input(replies: list[dict]) -> dict:
     return json.loads(seen.pop()) if seen else dict(_INPUT_DEFAULTS)
 
 
-_INPUT_DEFAULTS = {"quat_order": "wxyz", "position_unit": "m", "time_unit": "s"}
+_INPUT_DEFAULTS = {k: getattr(InputSettings(), k) for k in ("quat_order", "position_unit", "time_unit")}  # the service's own defaults
 
 
 def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pose", speed: float = 1.0, loop: bool = False, format=None,
