@@ -7,6 +7,8 @@ line-numbered reader, which names the line; a file read here gives the same tabl
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 
 from .table import PoseTable, Spec, finish
@@ -30,9 +32,9 @@ def read_fast(path, spec: Spec, on_error: str) -> PoseTable | None:
     ns = spec.time_column == "t_ns"
     cols = list(spec.pose_index) + list(spec.extra_index) + ([] if ns else [spec.time_index])
     try:
-        values = np.loadtxt(path, delimiter=",", skiprows=1, usecols=cols, dtype=np.float64, ndmin=2, encoding="utf-8", comments=None)
-        t = (np.loadtxt(path, delimiter=",", skiprows=1, usecols=[spec.time_index], dtype=np.int64, ndmin=1, comments=None)
-             if ns else values[:, -1])
+        load = dict(delimiter=",", skiprows=1, encoding="utf-8", comments=None)  # from the bytes read once, not the file again
+        values = np.loadtxt(io.BytesIO(data), usecols=cols, dtype=np.float64, ndmin=2, **load)
+        t = np.loadtxt(io.BytesIO(data), usecols=[spec.time_index], dtype=np.int64, ndmin=1, **load) if ns else values[:, -1]
         widths = {r.count(b",") for r in rows}
     except (ValueError, OverflowError):
         return None
