@@ -93,7 +93,7 @@ def _tables_equal(a, b) -> bool:
 
 
 def test_the_fast_csv_path_reads_what_the_line_by_line_reader_reads(tmp_path, monkeypatch):
-    """numpy's loader where it can, the line-numbered reader where it cannot: the same table either way."""
+    """The compiled pass where it can, the line-numbered reader where it cannot: the same table either way."""
     import posedot.recordings.text as text
     from posedot.recordings import fastcsv
 
@@ -102,14 +102,14 @@ def test_the_fast_csv_path_reads_what_the_line_by_line_reader_reads(tmp_path, mo
         b"%d,0.%d,1,2,1,0,0,0,%d\r\n" % (1_700_000_000_123_456_789 + 5_000_000 * k, k, k) for k in range(50)))
     dropout = tmp_path / "dropout.csv"
     dropout.write_text("t,px,py,pz,qw,qx,qy,qz\n0.0,0,0,0,1,0,0,0\n0.01,nan,nan,nan,nan,nan,nan,nan\n0.02,1,0,0,1,0,0,0\n")
-    empty_field = tmp_path / "empty.csv"  # the loader refuses empty fields: the other reader takes the file
+    empty_field = tmp_path / "empty.csv"
     empty_field.write_text("t,px,py,pz,qw,qx,qy,qz\n0.0,0,0,0,1,0,0,0\n0.01,,,,,,,\n0.02,1,0,0,1,0,0,0\n")
     cases = [(DATA / "broad_07_excerpt.csv", ("gx", "gy", "gz")), (DATA / "broad_15_excerpt.csv", ()), (ns, ("g",)), (dropout, ()), (empty_field, ())]
     taken = []
     real = fastcsv.read_fast
     monkeypatch.setattr(text, "read_fast", lambda *a: taken.append(real(*a)) or taken[-1])
     fast = [read_pose_csv(path, extra_columns=extra) for path, extra in cases]
-    assert [t is not None for t in taken] == [True, True, True, True, False]
+    assert [t is not None for t in taken] == [True, True, True, True, True]  # an empty field is missing, as nan is
     monkeypatch.setattr(text, "read_fast", lambda *a: None)
     for (path, extra), got in zip(cases, fast):
         assert _tables_equal(got, read_pose_csv(path, extra_columns=extra)), path

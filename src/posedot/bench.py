@@ -127,6 +127,8 @@ def bench_csv(repeat: int, quick: bool) -> dict:
     import contextlib
     import io
     import os
+    import subprocess
+    import sys
     import tempfile
 
     from .cli import main as cli_main
@@ -141,14 +143,20 @@ def bench_csv(repeat: int, quick: bool) -> dict:
             fh.write(b"t,px,py,pz,qw,qx,qy,qz\n")
             fh.write(format_rows([f"{v:.6f}" for v in t], np.zeros((n, 0), np.int64), np.concatenate([tr["p"], tr["q"]], axis=1)))
 
+        argv = ["estimate", src, "-o", dst, "--window", "0.02"]
+
         def command():
             with contextlib.redirect_stderr(io.StringIO()):
-                if cli_main(["estimate", src, "-o", dst, "--window", "0.02"]) != 0:
+                if cli_main(argv) != 0:
                     raise RuntimeError("posedot estimate failed")
 
-        m = _median_times({"command": command, "estimate": lambda: estimate(t, tr["p"], tr["q"], window=0.02)}, max(1, repeat // 2))
+        def process():  # a new interpreter: imports and numba's first-use set-up too
+            subprocess.run([sys.executable, "-m", "posedot", *argv], check=True, capture_output=True)
+
+        cases = {"command": command, "estimate": lambda: estimate(t, tr["p"], tr["q"], window=0.02), "process": process}
+        m = _median_times(cases, max(1, repeat // 2))
         size = os.path.getsize(src)
-    return {"rows": n, "bytes": size, "command_s": m["command"], "estimate_s": m["estimate"]}
+    return {"rows": n, "bytes": size, "command_s": m["command"], "estimate_s": m["estimate"], "process_s": m["process"]}
 
 
 def main(args) -> int:
@@ -182,7 +190,8 @@ def main(args) -> int:
     )
     c = result["csv"]
     print(f"posedot estimate of a {c['rows']}-row CSV ({c['bytes'] / 1e6:.0f} MB), read to written, window 0.02 s: "
-          f"{c['command_s']:.2f} s, of which the estimate alone {c['estimate_s']:.2f} s (median of {max(1, repeat // 2)})")
+          f"{c['command_s']:.2f} s, of which the estimate alone {c['estimate_s']:.2f} s; as a new process {c['process_s']:.2f} s "
+          f"(median of {max(1, repeat // 2)})")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(result, fh, indent=2)

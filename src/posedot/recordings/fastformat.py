@@ -15,6 +15,25 @@ import numpy as np
 from numba import njit
 
 _MAX_NUMBER = 17  # bytes of the longest number: -d.ddddddddde-308
+_SLACK = 16  # a number is written in fixed-size strokes, which may reach past its end
+
+_OFF = 340
+_P10 = np.array([float(f"1e{k}") for k in range(-_OFF, 310)])  # _P10[k + _OFF] = 10^k, correctly rounded
+_PAIRS = np.frombuffer("".join(f"{k:02d}" for k in range(100)).encode(), np.uint8).copy()  # "00" to "99"
+
+
+@njit(cache=True)
+def _decimal(x):
+    """(d, e): 10^9 <= d < 10^10 and x = d 10^(e-9) to ten digits, for finite x > 0."""
+    _, binary = math.frexp(x)
+    e = int(math.floor((binary - 1) * 0.30102999566398120))  # the decimal exponent, or one below it
+    e += x >= _P10[_OFF + e + 1]
+    scaled = x * _P10[_OFF + 9 - e] if e >= -290 else x * 1e300 * _P10[_OFF + 9 - e - 300]  # 10^(9-e) would overflow
+    d = np.uint64(scaled + 0.5)  # a multiplication, not a division: at most one unit more in the tenth digit
+    if d >= np.uint64(10_000_000_000):  # x rounds up to the next power of ten
+        e += 1
+        d = np.uint64(1_000_000_000)
+    return d, e
 
 
 @njit(cache=True)
@@ -34,96 +53,75 @@ def _put_int(out, at, v):
     return at + n
 
 
-_POW10 = np.array([float(f"1e{k}") for k in range(0, 309)])  # correctly rounded 10^k
-
-
 @njit(cache=True)
-def _ten_digits(x, e, pow10):
-    """round(x / 10^(e-9)) for x > 0: x's first ten digits as an integer, scaled without overflow."""
-    if e < -290:  # 10^(9-e) would overflow: bring x up first
-        x = x * 1e300
-        e = e + 300
-    return int(round(x / pow10[e - 9])) if e >= 9 else int(round(x * pow10[9 - e]))
+def _put_floats(out, at, row, digits, pairs):
+    """The row's numbers, each after a comma, as %.10g at out[at:]; returns the next position.
 
-
-@njit(cache=True)
-def _put_g10(out, at, x, digits, pow10):
-    """x as %.10g at out[at:] (digits: scratch for ten); returns the next position."""
-    if math.isnan(x):
-        out[at], out[at + 1], out[at + 2] = 110, 97, 110
-        return at + 3
-    if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
-        out[at] = 45
+    One call per row, not per number: each call of a compiled function that takes arrays counts their references.
+    """
+    for x in row:
+        out[at] = 44
         at += 1
-        x = -x
-    if math.isinf(x):
-        out[at], out[at + 1], out[at + 2] = 105, 110, 102
-        return at + 3
-    if x == 0:
-        out[at] = 48
-        return at + 1
-    _, binary = math.frexp(x)  # x = m 2^binary, 0.5 <= m < 1: the decimal exponent to within one
-    e = int(math.floor((binary - 1) * 0.30102999566398120))
-    d = _ten_digits(x, e, pow10)
-    if d >= 10_000_000_000:
-        e += 1
-        d = _ten_digits(x, e, pow10)
-    elif d < 1_000_000_000:
-        e -= 1
-        d = _ten_digits(x, e, pow10)
-    u = np.uint64(d)  # unsigned: // and % without Python's sign rules
-    ten = np.uint64(10)
-    for k in range(9, -1, -1):
-        digits[k] = np.uint8(48) + np.uint8(u % ten)
-        u //= ten
-    n = 10
-    while n > 1 and digits[n - 1] == 48:
-        n -= 1
-    if -4 <= e < 10:
-        if e >= 0:
-            for k in range(e + 1):
-                out[at] = digits[k] if k < n else 48
-                at += 1
-            if n > e + 1:
-                out[at] = 46
-                at += 1
-                for k in range(e + 1, n):
-                    out[at] = digits[k]
-                    at += 1
-        else:
-            out[at], out[at + 1] = 48, 46
-            at += 2
-            for _ in range(-e - 1):
+        if x != x:
+            out[at], out[at + 1], out[at + 2] = 110, 97, 110
+            at += 3
+            continue
+        if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
+            out[at] = 45
+            at += 1
+            x = -x
+        if x == 0 or x == math.inf:
+            if x == 0:
                 out[at] = 48
                 at += 1
-            for k in range(n):
-                out[at] = digits[k]
+            else:
+                out[at], out[at + 1], out[at + 2] = 105, 110, 102
+                at += 3
+            continue
+        d, e = _decimal(x)
+        for k in range(8, -1, -2):
+            r = d % np.uint64(100)
+            d //= np.uint64(100)
+            digits[k] = pairs[2 * r]
+            digits[k + 1] = pairs[2 * r + 1]
+        n = 10
+        while n > 1 and digits[n - 1] == 48:
+            n -= 1
+        if 0 <= e < 10:  # ddd.ddd: the point after digit e, left out if nothing follows it
+            for k in range(10):
+                out[at + k + (k > e)] = digits[k]
+            out[at + e + 1] = 46
+            at += n + 1 if n > e + 1 else e + 1
+        elif -4 <= e < 0:  # 0.000ddd
+            for k in range(6):
+                out[at + k] = 46 if k == 1 else 48
+            at += 1 - e
+            for k in range(10):
+                out[at + k] = digits[k]
+            at += n
+        else:  # d.ddde+XX
+            out[at] = digits[0]
+            out[at + 1] = 46
+            for k in range(1, 10):
+                out[at + 1 + k] = digits[k]
+            at += n + 1 if n > 1 else 1
+            out[at] = 101
+            out[at + 1] = 43 if e >= 0 else 45
+            ae = abs(e)
+            if ae < 10:
+                out[at + 2] = 48
                 at += 1
-        return at
-    out[at] = digits[0]
-    at += 1
-    if n > 1:
-        out[at] = 46
-        at += 1
-        for k in range(1, n):
-            out[at] = digits[k]
-            at += 1
-    out[at] = 101
-    out[at + 1] = 43 if e >= 0 else 45
-    at += 2
-    if abs(e) < 10:
-        out[at] = 48
-        at += 1
-    return _put_int(out, at, abs(e))
+            at = _put_int(out, at + 2, ae)
+    return at
 
 
 @njit(cache=True, nogil=True)
-def _rows(lead, lead_at, ints, floats, out, pow10):
+def _rows(lead, lead_at, ints, floats, out, pairs):
     """Row r: lead[lead_at[r]:lead_at[r+1] - 1], then its ints and floats, comma-separated, then a newline."""
     at = 0
     digits = np.empty(10, np.uint8)
     for r in range(floats.shape[0]):
-        for k in range(lead_at[r], lead_at[r + 1] - 1):  # each lead ends in a newline, not copied
+        for k in range(lead_at[r], lead_at[r + 1] - 1):
             out[at] = lead[k]
             at += 1
         for k in range(ints.shape[1]):
@@ -134,9 +132,7 @@ def _rows(lead, lead_at, ints, floats, out, pow10):
                 at = _put_int(out, at + 2, -v)
             else:
                 at = _put_int(out, at + 1, v)
-        for k in range(floats.shape[1]):
-            out[at] = 44
-            at = _put_g10(out, at + 1, floats[r, k], digits, pow10)
+        at = _put_floats(out, at, floats[r], digits, pairs)
         out[at] = 10
         at += 1
     return at
@@ -155,9 +151,9 @@ def format_rows(lead: list[str], ints: np.ndarray, floats: np.ndarray) -> bytes:
     lead_bytes = np.append(lead_bytes, np.uint8(10))
     ints = np.ascontiguousarray(ints, np.int64)
     floats = np.ascontiguousarray(floats, np.float64)
-    size = int(lead_at[-1]) + len(floats) * (1 + 21 * ints.shape[1] + (1 + _MAX_NUMBER) * floats.shape[1])
+    size = int(lead_at[-1]) + len(floats) * (1 + 21 * ints.shape[1] + (1 + _MAX_NUMBER) * floats.shape[1]) + _SLACK
     out = np.empty(size, np.uint8)
-    end = _rows(lead_bytes, lead_at, ints, floats, out, _POW10)
+    end = _rows(lead_bytes, lead_at, ints, floats, out, _PAIRS)
     return out[:end].tobytes()
 
 

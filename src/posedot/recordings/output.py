@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from pathlib import Path
@@ -30,25 +31,28 @@ def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading 
 
     path is a file name or an open text stream (sys.stdout).
     """
-    blocks = [est.valid[:, None].astype(float), est.n[:, None].astype(float)]
-    blocks += [getattr(est, k) for k in ("v", "omega", "a", "alpha", "v_world", "a_world")]
+    blocks = [getattr(est, k) for k in ("v", "omega", "a", "alpha", "v_world", "a_world")]
     blocks += [getattr(est, "sigma_" + k) for k in ("v", "omega", "a", "alpha")]
     if imu is not None:
         blocks += [imu.accel, imu.gyro]
-    values = np.concatenate(blocks, axis=1)
     header = ",".join(output_columns(table.time_name, imu is not None))
-    ints = values[:, :2].astype(np.int64)  # valid, n
-    chunk = 100_000  # rows formatted at once: ~40 MB of text
+    ints = np.stack([est.valid.astype(np.int64), est.n.astype(np.int64)], axis=1)
+    n, chunk = len(ints), 100_000  # rows formatted at once: ~40 MB of text
     to_stream = hasattr(path, "write")  # a text stream such as sys.stdout: written to, not closed
     with (nullcontext(path) if to_stream else open(path, "wb")) as fh, ThreadPoolExecutor(2) as pool, \
-            progress(len(values), "estimates" if to_stream else Path(path).name) as bar:
+            progress(n, "estimates" if to_stream else Path(path).name) as bar:
         bar.unit, bar.unit_scale = "row", False
         write = _binary_writer(fh)
         write((header + "\n").encode())
-        for a in range(0, len(values), chunk):
-            for part in format_rows_parallel(table.t_text[a : a + chunk], ints[a : a + chunk], values[a : a + chunk, 2:], pool):
-                write(part.result())
-            bar.update(min(chunk, len(values) - a))
+        pending = deque()  # one chunk formats on the pool while the one before it is written
+        for a in range(0, n + chunk, chunk):
+            if a < n:
+                floats = np.concatenate([b[a : a + chunk] for b in blocks], axis=1)
+                pending.append(format_rows_parallel(table.t_text[a : a + chunk], ints[a : a + chunk], floats, pool))
+            if len(pending) > 1 or (a >= n and pending):
+                for part in pending.popleft():
+                    write(part.result())
+                bar.update(min(chunk, n - (a - chunk)))
         if to_stream and hasattr(fh, "buffer"):
             fh.buffer.flush()
 

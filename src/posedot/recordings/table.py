@@ -115,11 +115,12 @@ def parse_rows(path, rows, spec: Spec, bar, on_error: str) -> PoseTable:
             continue
         extra_vals.append([float_or_nan(row[c]) for c in spec.extra_index])
         try:
-            t_vals[k] = int(t_text[k]) if ns else float(t_text[k])
-            if not ns and not math.isfinite(t_vals[k]):
+            value = int(t_text[k]) if ns else float(t_text[k])
+            if not (-(2**63) <= value < 2**63 if ns else math.isfinite(value)):
                 raise ValueError
+            t_vals[k] = value
         except ValueError:
-            kind = "an integer number of nanoseconds" if ns else "a finite number of seconds"
+            kind = "an integer number of nanoseconds (within int64)" if ns else "a finite number of seconds"
             bad[k] = f"line {line}: {spec.time_column} {t_text[k]!r} is not {kind}"
             continue
         fields = [row[c].strip() for c in cols]
@@ -161,7 +162,8 @@ def finish(path, spec, t_text, t_vals, poses, present, extra_vals, bad, lines, o
     skipped = np.zeros(n, dtype=bool)
     skipped[list(bad)] = True
     present_a &= ~skipped
-    q = np.where(present_a[:, None], q / norm[:, None], np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a skipped row's zero norm
+        q = np.where(present_a[:, None], q / norm[:, None], np.nan)
     ex = np.array(extra_vals, dtype=np.float64).reshape(n, len(spec.extra_index))
     extra = {c: ex[:, k] for k, c in enumerate(spec.extra_names)}
     return PoseTable(time_column, t_text, t, p, q, present_a, skipped, [bad[k] for k in sorted(bad)], extra)
