@@ -15,6 +15,12 @@ USER posedot
 # now, at build, so that no container pays for it at start
 ENV NUMBA_CACHE_DIR=/home/posedot/.cache/numba
 RUN python -c "from posedot_service.warmup import warm_up; warm_up()"
+# the durable history: a volume, so that a new container reads back what the last one kept
+ENV POSEDOT_HISTORY__DIR=/data
+USER root
+RUN mkdir /data && chown posedot /data
+USER posedot
+VOLUME /data
 # posedot only connects out (to the router): nothing to expose
 # healthy: this instance (POSEDOT_INSTANCE, or every instance when unset) answers @status with health "ok"
 HEALTHCHECK --interval=10s --timeout=8s --start-period=20s --retries=3 \

@@ -26,6 +26,8 @@ services:
     environment:
       POSEDOT_INSTANCE: posedot-1
       POSEDOT_ESTIMATOR__MODES: '["centered", "causal"]'
+    # its history on disk: kept across restarts and new containers
+    volumes: ["posedot-history:/data"]
     # posedot serve exits 3 when a thread died or stalled (its watchdog): restart it. Its client
     # configuration waits for the router instead of exiting; the image's healthcheck asks its @status.
     restart: unless-stopped
@@ -39,3 +41,6 @@ services:
     command: ["simulate", "--bodies", "5", "--rate", "200", "--connect", "tcp/zenoh-router:7447", "--wait", "60"]
     healthcheck: {disable: true}
     restart: on-failure
+
+volumes:
+  posedot-history:

@@ -18,6 +18,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -85,7 +86,7 @@ class _Counter:
                     self.latencies.append(now - t)
 
 
-def _run(case: dict, through_service: bool, warmup: float) -> dict:
+def _run(case: dict, through_service: bool, warmup: float, history_dir: str = "") -> dict:
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     env = {
@@ -95,6 +96,7 @@ def _run(case: dict, through_service: bool, warmup: float) -> dict:
         "POSEDOT_HISTORY__MAX_BODIES": "1000",
         "POSEDOT_QUEUE__SIZE": "2000000",
         "POSEDOT_LOG_LEVEL": "WARNING",
+        "POSEDOT_HISTORY__DIR": history_dir,  # "": memory only
     }
     service = None
     counter = _Counter(frames=case["frames"])
@@ -186,22 +188,27 @@ def main(args) -> int:
             case["duration"] = 1.0
         if args.duration is not None:
             case["duration"] = args.duration
-        runs = {"raw": [], "service": []}
-        for _ in range(repeat):
-            for mode in ("raw", "service"):
-                runs[mode].append(_run(case, through_service=(mode == "service"), warmup=args.warmup))
+        runs = {"raw": [], "service": [], "durable": []}
+        for _ in range(repeat):  # interleaved: raw zenoh, the service with its history in memory, and on disk
+            for mode in runs:
+                with tempfile.TemporaryDirectory() as tmp:
+                    runs[mode].append(_run(case, mode != "raw", args.warmup, tmp if mode == "durable" else ""))
         med = {mode: {k: statistics.median([r[k] for r in rs if r[k] is not None] or [float("nan")]) for k in rs[0]} for mode, rs in runs.items()}
         med["ratio_received_per_s"] = med["service"]["received_per_s"] / med["raw"]["received_per_s"]
+        med["ratio_durable_received_per_s"] = med["durable"]["received_per_s"] / med["raw"]["received_per_s"]
         med["case"] = case
         med["runs"] = runs  # each run's figures, for the spread behind the medians
         results[name] = med
-        r, s = med["raw"], med["service"]
+        r, s, d = med["raw"], med["service"], med["durable"]
         print(
             f"{name}: offered {s['offered_per_s']:.0f} poses/s ({case['bodies']} bodies at {case['rate']:g} Hz{', frames' if case['frames'] else ''}); "
             f"raw zenoh received {r['received_per_s']:.0f}/s, lost {r['lost']:.0f}, p50 {r['latency_ms_p50']:.2f} ms, p99 {r['latency_ms_p99']:.2f} ms; "
             f"through posedot {s['received_per_s']:.0f}/s, lost {s['lost']:.0f} (queue drops {s['queue_dropped']}, rejected {s['rejected']}), "
             f"p50 {s['latency_ms_p50']:.2f} ms, p99 {s['latency_ms_p99']:.2f} ms (in the service: p50 {s['processing_ms_p50']} ms, "
-            f"p99 {s['processing_ms_p99']} ms, of {s['processing_samples']:.0f} samples); ratio {med['ratio_received_per_s']:.2f}",
+            f"p99 {s['processing_ms_p99']} ms, of {s['processing_samples']:.0f} samples); ratio {med['ratio_received_per_s']:.2f}; "
+            f"with the history on disk {d['received_per_s']:.0f}/s, lost {d['lost']:.0f} (queue drops {d['queue_dropped']}), "
+            f"p50 {d['latency_ms_p50']:.2f} ms, p99 {d['latency_ms_p99']:.2f} ms (in the service: p50 {d['processing_ms_p50']} ms, "
+            f"p99 {d['processing_ms_p99']} ms); ratio {med['ratio_durable_received_per_s']:.2f}",
             flush=True,
         )
     if args.json:

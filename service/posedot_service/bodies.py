@@ -132,6 +132,10 @@ class Bodies:
         number_per_slot(np.asarray(slots, np.int64), self._next_seq[mode], seq)
         return seq
 
+    def continue_sequence(self, mode: str, slot: int, next_seq: int) -> None:
+        """The body's next seq in mode, after a history read back from disk."""
+        self._next_seq[mode][slot] = max(self._next_seq[mode][slot], next_seq)
+
     def idle(self, now: float, timeout: float) -> list[Track]:
         n = len(self.by_slot)
         return [self.by_slot[s] for s in np.flatnonzero(self.last_seen[:n] < now - timeout).tolist() if self.by_slot[s] is not None]

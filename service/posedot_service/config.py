@@ -129,9 +129,17 @@ class OutputSettings(_Section):
         return v
 
 
+def _default_history_dir() -> str:
+    import platformdirs
+
+    return str(Path(platformdirs.user_data_dir("posedot", appauthor=False)) / "history")
+
+
 class HistorySettings(_Section):
     duration: PositiveFloat = 600.0  # seconds of poses and estimates kept per body
     max_samples: PositiveInt = 100_000  # and at most this many per body
+    dir: str = Field(default_factory=_default_history_dir)  # the durable history's directory; "" keeps it in memory only
+    max_bytes: PositiveInt = 4 << 30  # the most the history may take on disk (oldest chunks go first)
     max_bodies: PositiveInt = 64
     query_cap: PositiveInt = 10_000  # replies one query may return
     max_reestimate_window: PositiveFloat = 10.0  # seconds: the largest window a query may re-estimate with
@@ -171,7 +179,7 @@ class Settings(_Section):
     ros2: Ros2Settings = Ros2Settings()
     estimator: EstimatorSettings = EstimatorSettings()
     output: OutputSettings = OutputSettings()
-    history: HistorySettings = HistorySettings()
+    history: HistorySettings = Field(default_factory=HistorySettings)  # its dir is read when settings are made
     queue: QueueSettings = QueueSettings()
     watchdog: WatchdogSettings = WatchdogSettings()
     imu: dict[str, ImuSettings] = {}  # body name (or "*") -> virtual IMU

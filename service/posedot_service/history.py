@@ -136,6 +136,18 @@ class Histories:
         start, end = self._bounds[slot]
         return self._rows[slot, start:end]
 
+    def stale_slots(self, slots: np.ndarray, keys: np.ndarray) -> list[int]:
+        """Slots whose first new key is not after their newest stored one (a stream that restarted its clock)."""
+        held = slots < len(self._bounds)
+        if not held.any():
+            return []
+        u, first = np.unique(slots[held], return_index=True)
+        start, end = self._bounds[u, 0], self._bounds[u, 1]
+        live = end > start
+        u, first, end = u[live], first[live], end[live]
+        stale = keys[held][first] <= self._keys[u, end - 1]
+        return u[stale].tolist()
+
     def last_key(self, slot: int):
         """The slot's newest timestamp, as a Python number (None: nothing stored)."""
         return self.keys(slot)[-1].item() if self.count(slot) else None

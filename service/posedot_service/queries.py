@@ -200,11 +200,11 @@ class Queries:
         """[(track, data)] of the bodies the query names, copied out of the store after folding what is pending."""
         store = self.store
         with self._lock:
-            poses, estimates = store.take_pending()
+            poses, estimates, names = store.take_pending()
             tracks = [t for b, t in self.bodies.tracks.items() if query.key_expr.intersects(zenoh.KeyExpr(f"{self.prefix}/{b}/{what}"))]
             store.lock.acquire()
         try:
-            store.fold(poses, estimates)
+            store.fold(poses, estimates, names)
             return [(track, store.snapshot(track, what, opts, self.settings.estimator.modes[0])) for track in tracks]
         finally:
             store.lock.release()

@@ -22,6 +22,7 @@ from posedot.multistream import rejection
 from .bodies import Bodies, Track
 from .config import Settings
 from .decoder import Decoder
+from .disk_writer import open_durable, restore
 from .engine import Engines
 from .ingest import InputQueue
 from .logs import RateLimitedLog
@@ -56,7 +57,8 @@ class Service:
         self.engines = Engines(s.estimator)
         self.outputs = StateOutputs(s, session, self.bodies, stamp=not stamped_by_zenoh)
         self.ros: Ros2Output | None = None
-        self.store = Store(s.history)
+        self.store = Store(s.history, names=lambda: [t.name if t else None for t in self.bodies.by_slot])
+        self.disk, self.disk_file = None, None  # the DiskWriter (durable history) and its DiskHistory, if any
         self.watchdog = Watchdog(s.watchdog.stall_timeout, self._fail)
         self.queries = Queries(s, self.bodies, self.store, self.lock, self.status, self.watchdog)
         self.on_failure = None  # called with the reason once the service is unhealthy (posedot serve exits then)
@@ -75,6 +77,8 @@ class Service:
     # -- lifecycle ------------------------------------------------------------
     def start(self) -> None:
         s, z = self.settings, self.session
+        self.disk, self.disk_file = open_durable(s, self.counters)
+        self.store.sink = self.disk
         threading.Thread(target=self._warm_up, name="posedot-warmup", daemon=True).start()
         if s.ros2.publish:
             self.ros = Ros2Output(s.ros2, z)
@@ -84,6 +88,8 @@ class Service:
             ("history", self._folder, (), lambda: True),
         ]
         supervised += [(f"query{k}", self.queries.run, (self._running, f"query{k}"), self.queries.has_work) for k in range(QUERY_THREADS)]
+        if self.disk is not None:
+            supervised.append(("disk", self.disk.run, (self._running, lambda: self.watchdog.beat("disk")), self.disk.has_work))
         self._threads = []
         for name, target, args, has_work in supervised:
             th = threading.Thread(target=target, args=args, name=f"posedot-{name}", daemon=True)
@@ -120,6 +126,8 @@ class Service:
             for mode, slots, est in self.engines.flush():
                 self._publish(mode, slots, est)
         self._fold_pending()
+        if self.disk is not None:
+            self.disk.finish()
         for d in self._declared:
             d.undeclare()
         self._withdraw_token()
@@ -145,6 +153,12 @@ class Service:
             warm_up()
         except Exception:  # noqa: BLE001 - a kernel that did not warm compiles at its first use instead
             log.exception("warm-up failed; kernels compile at first use")
+        try:
+            if self.disk is not None:  # the history read back before the worker takes input: its times come first
+                restore(self.disk_file, self.bodies, self.store, self.lock, self.counters, self.settings.estimator.modes)
+        except Exception:  # noqa: BLE001 - what could not be read back is lost, the service goes on
+            self.counters["history_restore_errors"] += 1
+            log.exception("history not fully read back from disk")
         finally:
             self.warm.set()
         log.info("kernels ready in %.1f s", time.monotonic() - started)
@@ -323,9 +337,9 @@ class Service:
     def _fold_pending(self) -> None:
         store = self.store
         with self.lock:  # take the chunks, and the history lock before anyone else can: order kept
-            poses, estimates = store.take_pending()
+            poses, estimates, names = store.take_pending()
             store.lock.acquire()
         try:
-            store.fold(poses, estimates)
+            store.fold(poses, estimates, names)
         finally:
             store.lock.release()

@@ -33,6 +33,16 @@ def body_status(bodies, engines, last_t: dict) -> dict:
     return out
 
 
+def history_status(service) -> dict:
+    """Where the history is kept, what it takes on disk, and what was found wrong with the file at start."""
+    disk, writer = service.disk_file, service.disk
+    out = {"durable": writer is not None, "file": str(disk.path) if disk is not None else None,
+           "problem": disk.problem if disk is not None else None}
+    if writer is not None:
+        out.update(writer.stats)
+    return out
+
+
 def status_reply(service, since: float | None = None, lock_timeout: float | None = None) -> dict:
     """The processing latency of the last 100k samples, or of those that arrived since then (Unix s).
 
@@ -78,6 +88,7 @@ def status_reply(service, since: float | None = None, lock_timeout: float | None
             "queue": {"size": s.queue.size, "policy": s.queue.policy},
         },
         "queue": {"depth": len(service.input), "dropped": service.counters["dropped_queue"]},
+        "history": history_status(service),
         "processing_latency_ms": {**percentiles(lat), "first_arrival_s": float(arrival.min()) if len(arrival) else None},
         "counters": dict(service.counters),
         "bodies": bodies,

@@ -25,8 +25,10 @@ class Store:
     per table, happens on another thread or before a query reads them.
     """
 
-    def __init__(self, settings: HistorySettings):
+    def __init__(self, settings: HistorySettings, names=lambda: []):
         self.settings = settings
+        self.names = names  # each slot's body name or None, read under the service's lock
+        self.sink = None  # the DiskWriter that each fold is handed to, if the history is durable
         self.lock = threading.Lock()  # the histories; taken after the service's lock
         self._pose_chunks: list = []  # accepted poses not yet folded
         self._est_chunks: dict = {}  # mode -> estimates not yet folded
@@ -49,20 +51,33 @@ class Store:
         self._est_chunks.setdefault(mode, []).append((slots, est.t, table))
 
     def take_pending(self):
-        """The chunks not yet folded, handed over (the caller holds the service's lock)."""
+        """The chunks not yet folded and the slots' names now, handed over (the caller holds the service's lock)."""
         poses, estimates = self._pose_chunks, self._est_chunks
         self._pose_chunks, self._est_chunks = [], {}
-        return poses, estimates
+        return poses, estimates, self.names() if self.sink is not None else []
 
     # -- the histories (under lock) ------------------------------------------------------
-    def fold(self, pose_chunks: list, est_chunks: dict) -> None:
-        """Move poses and estimates of past cycles into the bodies' bounded histories."""
+    def fold(self, pose_chunks: list, est_chunks: dict, names: list) -> None:
+        """Move poses and estimates of past cycles into the bodies' bounded histories, and hand them to the disk."""
         for ns in (False, True):
-            self._fold_into(self.poses, ns, ns, POSE_WIDTH, pose_chunks)
+            self._fold_into(self.poses, ns, ns, POSE_WIDTH, pose_chunks, ("pose", names))
             for mode, chunks in est_chunks.items():
-                self._fold_into(self.estimates, (mode, ns), ns, EST_WIDTH, chunks)
+                self._fold_into(self.estimates, (mode, ns), ns, EST_WIDTH, chunks, (mode, names))
+        if self.sink is not None:
+            self.sink.submit(pose_chunks, est_chunks, names)
 
-    def _fold_into(self, tables: dict, key, ns: bool, width: int, chunks: list) -> None:
+    def restore(self, kind: str, slot: int, keys: np.ndarray, rows: np.ndarray) -> None:
+        """A body's history read back from disk, before anything new is folded (under lock)."""
+        ns = keys.dtype.kind == "i"
+        pose = kind == "pose"
+        tables, key = (self.poses, ns) if pose else (self.estimates, (kind, ns))
+        table = tables.get(key)
+        if table is None:
+            s = self.settings
+            table = tables[key] = Histories(POSE_WIDTH if pose else EST_WIDTH, s.duration, s.max_samples, ns=ns)
+        table.append(np.full(len(keys), slot, np.int64), keys, rows)
+
+    def _fold_into(self, tables: dict, key, ns: bool, width: int, chunks: list, kind_names) -> None:
         """One append of all chunks of a time type: each compiled call gives up the GIL, and taking it
         back costs this thread and the worker a switch (up to the switch interval) whenever the worker is busy."""
         mine = [c for c in chunks if (c[1].dtype.kind == "i") == ns]
@@ -76,15 +91,22 @@ class Store:
         if table is None:
             s = self.settings
             table = tables[key] = Histories(width, s.duration, s.max_samples, ns=ns)
+        for slot in table.stale_slots(slots, keys):  # its clock went back (after a restart): the older timeline goes
+            table.clear(slot)
+            kind, names = kind_names
+            if self.sink is not None and slot < len(names) and names[slot] is not None:
+                self.sink.forget(names[slot], kind)
         table.append(slots, keys, rows)
 
     def clear_slot(self, slot: int) -> None:
         """Fold what is pending, then forget the slot in every table (the caller holds the service's lock)."""
-        poses, estimates = self.take_pending()
+        poses, estimates, names = self.take_pending()
         with self.lock:
-            self.fold(poses, estimates)
+            self.fold(poses, estimates, names)
             for table in (*self.poses.values(), *self.estimates.values()):
                 table.clear(slot)
+        if self.sink is not None and slot < len(names) and names[slot] is not None:
+            self.sink.forget(names[slot])
 
     def last_keys(self, timeout: float = -1) -> dict | None:
         """slot -> newest folded pose time; None if the histories stayed locked for timeout seconds."""

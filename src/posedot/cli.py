@@ -124,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=_lazy("posedot.offline", "cmd_plot"))
 
     b = sub.add_parser("bench", help="run a benchmark and print its figures")
-    b.add_argument("suite", choices=("core", "service"), help="what to measure: the numerical core, or the service end to end")
+    b.add_argument("suite", choices=("core", "service", "store"),
+                   help="what to measure: the numerical core, the service end to end, or the durable history's writes")
     b.add_argument("--repeat", type=int, default=5, help="runs per figure; the median is quoted (default 5)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke test")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -148,6 +149,10 @@ def _bench(args) -> int:
         from posedot_service import bench as service_bench
 
         return service_bench.main(args)
+    if args.suite == "store":
+        from posedot_service import bench_store
+
+        return bench_store.main(args)
     try:
         import scipy  # noqa: F401 - the baseline that bench core compares with
     except ImportError:

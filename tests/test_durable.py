@@ -1,0 +1,201 @@
+"""The durable history: read back after a restart (SIGTERM: everything; SIGKILL: all but the last second), a damaged
+file set aside at start with what it still holds, and retention on disk."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from posedot_service.disk import DiskHistory
+
+from zenoh_helpers import config, endpoint, free_port, get, settle, wait_for
+
+MP = zenoh.Encoding("application/msgpack")
+
+
+def _serve(tmp_path, port, instance="durable"):
+    env = {**os.environ, "POSEDOT_INSTANCE": instance, "POSEDOT_HISTORY__DIR": str(tmp_path / "history"),
+           "POSEDOT_ESTIMATOR__MODES": '["causal"]', "POSEDOT_OUTPUT__CONGESTION_CONTROL": "block"}
+    return subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(port)], env=env,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _status(client):
+    replies = [json.loads(r.ok.payload.to_string()) for r in client.get("posedot/@status", timeout=2.0) if r.ok]
+    return replies[0] if replies and replies[0]["health"] == "ok" else None
+
+
+def _send(client, body, t):
+    p = np.stack([np.sin(t - t[0]), np.cos(t - t[0]), 0.1 * (t - t[0])], axis=1)
+    for i in range(len(t)):
+        client.put(f"mocap/{body}/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": [1.0, 0, 0, 0]}), encoding=MP,
+                   congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def _times(client, body, what):
+    ok, err = get(client, f"posedot/{body}/{what}?_time=[..];limit=10000")
+    assert not err, err
+    return [m["t"] for _, m in ok]
+
+
+def _stop(proc, sig):
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+
+
+@pytest.fixture
+def served(tmp_path):
+    procs, clients = [], []
+
+    def start():
+        port = free_port()
+        proc = _serve(tmp_path, port)
+        client = zenoh.open(config(connect=endpoint(port)))
+        procs.append(proc)
+        clients.append(client)
+        settle(client, timeout=60)
+        wait_for(lambda: _status(client), timeout=120, what="the service ready (kernels, history read back)")
+        return proc, client
+
+    yield start
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    for client in clients:
+        client.close()
+
+
+def test_after_a_sigterm_restart_every_pose_and_state_is_answered_and_seq_goes_on(served):
+    proc, client = served()
+    t = 1_700_000_000.0 + np.arange(400) / 200.0
+    _send(client, "a", t[:300])
+    wait_for(lambda: len(_times(client, "a", "state")) == 300, what="300 states")
+    _stop(proc, signal.SIGTERM)
+    proc, client = served()
+    assert _times(client, "a", "pose") == t[:300].tolist()
+    assert _times(client, "a", "state") == t[:300].tolist()
+    _send(client, "a", t[300:])
+    wait_for(lambda: len(_times(client, "a", "state")) == 400, what="the states after the restart")
+    ok, _ = get(client, "posedot/a/state?_time=[..];limit=10000")
+    assert [m["seq"] for _, m in ok] == list(range(400))  # numbering goes on where it stopped
+    assert _status(client)["history"]["durable"] is True
+
+
+def test_after_a_sigkill_everything_older_than_a_second_before_the_kill_is_answered(served):
+    proc, client = served()
+    sent = []
+    end = time.time() + 3.0
+    while time.time() < end:  # poses stamped with the wall clock, as they go out
+        now = time.time()
+        _send(client, "k", np.array([now]))
+        sent.append(now)
+        time.sleep(0.004)
+    proc.kill()
+    killed = time.time()
+    proc.wait()
+    proc, client = served()
+    kept = set(_times(client, "k", "pose"))
+    old = [s for s in sent if s < killed - 1.0]
+    assert len(old) > 100 and all(s in kept for s in old), f"{sum(s not in kept for s in old)} of {len(old)} lost"
+    states = set(_times(client, "k", "state"))
+    assert all(s in states for s in old)
+
+
+def test_a_truncated_store_starts_with_what_is_readable_and_says_so(served, tmp_path):
+    proc, client = served()
+    t = 1_700_000_000.0 + np.arange(600) / 200.0
+    for k in range(3):  # three commits at least: chunks to lose and chunks to keep
+        _send(client, "d", t[200 * k : 200 * (k + 1)])
+        wait_for(lambda k=k: len(_times(client, "d", "pose")) == 200 * (k + 1), what="poses folded")
+        time.sleep(0.6)
+    _stop(proc, signal.SIGTERM)
+    path = tmp_path / "history" / "posedot.sqlite3"
+    size = path.stat().st_size
+    with open(path, "r+b") as fh:
+        fh.truncate(size * 2 // 3)
+    proc, client = served()
+    history = _status(client)["history"]
+    assert history["durable"] is True and "was damaged" in history["problem"] and "recovered" in history["problem"], history
+    kept = _times(client, "d", "pose")
+    assert set(kept) <= set(t.tolist())  # what comes back is what was sent
+    assert any(p.name.startswith("posedot.sqlite3.damaged-") for p in path.parent.iterdir())
+    _send(client, "e", t[:50])  # and it goes on
+    wait_for(lambda: len(_times(client, "e", "state")) == 50, what="new states after the damaged start")
+
+
+def test_a_file_that_is_not_a_database_is_set_aside(tmp_path):
+    path = tmp_path / "h.sqlite3"
+    path.write_bytes(b"not a database" * 100)
+    disk = DiskHistory(path, 600.0, 1000, 1 << 30)
+    assert disk.open() and "was damaged" in disk.problem and "0 of 0 chunks" in disk.problem
+    disk.close()
+
+
+def _chunk(t0, n, ns=False, width=8):
+    keys = (np.arange(n) * 10_000_000 + t0).astype(np.int64) if ns else t0 + np.arange(n) * 0.01
+    return keys, np.arange(n * width, dtype=np.float64).reshape(n, width)
+
+
+def test_the_store_reads_back_what_it_wrote_and_skips_a_damaged_chunk(tmp_path):
+    disk = DiskHistory(tmp_path / "h.sqlite3", 600.0, 100_000, 1 << 30)
+    assert disk.open() and disk.problem is None
+    k1, r1 = _chunk(10.0, 5)
+    k2, r2 = _chunk(10.05, 5)
+    k3, r3 = _chunk(1_700_000_000_000_000_000, 4, ns=True)
+    disk.write([("pose", "a", k1, r1), ("pose", "b", k3, r3)])
+    disk.write([("pose", "a", k2, r2)])
+    got = {(kind, body): (ns, keys, rows) for kind, body, ns, keys, rows in disk.load()}
+    assert got[("pose", "a")][1].tolist() == np.concatenate([k1, k2]).tolist()
+    assert np.array_equal(got[("pose", "a")][2], np.concatenate([r1, r2]))
+    assert got[("pose", "b")][0] is True and got[("pose", "b")][1].dtype == np.int64 and got[("pose", "b")][1].tolist() == k3.tolist()
+    disk.db.execute("UPDATE chunks SET rows = zeroblob(length(rows)) WHERE body = 'a' AND n = 5 AND id = 1")
+    got = {(kind, body): keys for kind, body, ns, keys, rows in disk.load()}
+    assert got[("pose", "a")].tolist() == k2.tolist() and disk.skipped == 1
+    disk.close()
+
+
+def test_a_body_whose_clock_went_back_keeps_only_its_newest_timeline(tmp_path):
+    disk = DiskHistory(tmp_path / "h.sqlite3", 600.0, 100_000, 1 << 30)
+    disk.open()
+    disk.write([("pose", "a", *_chunk(100.0, 5))])
+    disk.write([("pose", "a", *_chunk(0.0, 3))])
+    (_, _, _, keys, _), = disk.load()
+    assert keys.tolist() == _chunk(0.0, 3)[0].tolist()
+    disk.close()
+
+
+def test_retention_on_disk_by_age_count_and_bytes(tmp_path):
+    disk = DiskHistory(tmp_path / "h.sqlite3", 1.2, 12, 1 << 30)
+    disk.open()
+    for k in range(10):  # chunks of 5 rows 0.05 s apart
+        disk.write([("pose", "a", *_chunk(100.0 + 0.05 * k, 5)), ("pose", "b", *_chunk(100.0 + 0.5 * k, 5))])
+    disk.trim()
+    rows = {body: n for body, n in disk.db.execute("SELECT body, SUM(n) FROM chunks GROUP BY body")}
+    assert rows["a"] == 15  # at most 12 rows newer than a chunk: the last three chunks
+    assert rows["b"] == 15  # chunks ending within 1.2 s of the newest (104.54): those from 103.5, 104.0 and 104.5
+    disk.max_bytes = 16 * 4096
+    for k in range(40):
+        disk.write([("pose", f"c{k}", *_chunk(100.0, 200))])
+    disk.trim()
+    assert disk.used_bytes() <= disk.max_bytes
+    disk.close()
+
+
+def test_a_second_service_on_the_same_file_keeps_memory_only_and_says_why(tmp_path):
+    first = DiskHistory(tmp_path / "h.sqlite3", 600.0, 1000, 1 << 30)
+    second = DiskHistory(tmp_path / "h.sqlite3", 600.0, 1000, 1 << 30)
+    assert first.open()
+    assert not second.open() and "in use by another posedot" in second.problem
+    first.close()
+    assert second.open()
+    second.close()
