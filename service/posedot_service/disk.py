@@ -78,7 +78,8 @@ class DiskHistory:
     @staticmethod
     def _connect(path: Path) -> sqlite3.Connection:
         db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
-        db.execute("PRAGMA auto_vacuum = INCREMENTAL")  # before the first table: freed pages can go back to the file system
+        db.execute("PRAGMA page_size = 65536")  # before the first table: a chunk spans few overflow pages
+        db.execute("PRAGMA auto_vacuum = INCREMENTAL")  # also before it: freed pages can go back to the file system
         db.execute("PRAGMA journal_mode = WAL")
         db.execute("PRAGMA synchronous = NORMAL")
         db.executescript(_SCHEMA_SQL)
@@ -163,10 +164,11 @@ class DiskHistory:
         records, size = [], 0
         for kind, body, keys, rows in chunks:
             ns = keys.dtype.kind == "i"
-            kb, rb = keys.astype("<i8" if ns else "<f8").tobytes(), rows.astype("<f8").tobytes()
-            t = keys.astype(np.float64) * (1e-9 if ns else 1.0)
+            kb = memoryview(np.ascontiguousarray(keys, "<i8" if ns else "<f8")).cast("B")  # no copy where already so
+            rb = memoryview(np.ascontiguousarray(rows, "<f8")).cast("B")
+            scale = 1e-9 if ns else 1.0
             crc = zlib.crc32(rb, zlib.crc32(kb))
-            records.append((kind, body, int(ns), float(t[0]), float(t[-1]), len(keys), rows.shape[1], kb, rb, crc))
+            records.append((kind, body, int(ns), float(keys[0]) * scale, float(keys[-1]) * scale, len(keys), rows.shape[1], kb, rb, crc))
             size += len(kb) + len(rb)
         with self.db:
             self.db.execute("BEGIN")
