@@ -183,11 +183,12 @@ def test_retention_on_disk_by_age_count_and_bytes(tmp_path):
     rows = {body: n for body, n in disk.db.execute("SELECT body, SUM(n) FROM chunks GROUP BY body")}
     assert rows["a"] == 15  # at most 12 rows newer than a chunk: the last three chunks
     assert rows["b"] == 15  # chunks ending within 1.2 s of the newest (104.54): those from 103.5, 104.0 and 104.5
-    disk.max_bytes = 16 * 4096
-    for k in range(40):
-        disk.write([("pose", f"c{k}", *_chunk(100.0, 200))])
+    for k in range(200):
+        disk.write([("pose", f"c{k}", *_chunk(100.0, 200))])  # 12.8 kB each
+    disk.max_bytes = disk.used_bytes() // 2
     disk.trim()
-    assert disk.used_bytes() <= disk.max_bytes
+    left = disk.db.execute("SELECT COUNT(*) FROM chunks WHERE body LIKE 'c%'").fetchone()[0]
+    assert disk.used_bytes() <= disk.max_bytes and 50 < left < 150  # the oldest went, about half of them
     disk.close()
 
 

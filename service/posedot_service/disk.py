@@ -191,7 +191,7 @@ class DiskHistory:
                    "ORDER BY id DESC ROWS BETWEEN UNBOUNDED PRECEDING AND 1 PRECEDING) AS newer FROM chunks) "
                    "WHERE newer >= ?)", (self.max_samples,))
         while self.max_bytes and self.used_bytes() > self.max_bytes:
-            oldest = db.execute("SELECT id FROM chunks ORDER BY t_last LIMIT 64").fetchall()
+            oldest = db.execute("SELECT id FROM chunks ORDER BY t_last, id LIMIT 16").fetchall()
             if not oldest:
                 break
             db.executemany("DELETE FROM chunks WHERE id = ?", oldest)
