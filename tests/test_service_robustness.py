@@ -9,6 +9,8 @@ import msgpack
 import zenoh
 from test_service import _check_against_batch, _poses, lab  # noqa: F401 - lab is a fixture
 
+from posedot_service.disk import DiskHistory
+
 from zenoh_helpers import Collector, config, endpoint, free_port, get, settle, wait_for
 
 MP = zenoh.Encoding("application/msgpack")
@@ -277,3 +279,7 @@ def test_idle_bodies_are_evicted_and_their_slots_serve_new_bodies(lab):  # noqa:
     service.stop()  # flushes the new body's last centred estimates
     wait_for(lambda: len(out.messages("new")) == 120, what="the new body's last estimates")
     _check_against_batch(out.messages("new"), t, p, q, 0.1, "centered")  # the reused slot started afresh
+    disk = DiskHistory(service.disk_file.path, 600.0, 10**6, 1 << 30)
+    assert disk.open()
+    assert {body for _, body, *_ in disk.load()} == {"keep", "new"}  # and its chunks went from the disk too
+    disk.close()

@@ -86,6 +86,11 @@ class _Counter:
                     self.latencies.append(now - t)
 
 
+def _healthy(session) -> bool:
+    replies = [r.ok for r in session.get("posedot/@status", timeout=2.0) if r.ok]
+    return bool(replies) and json.loads(replies[0].payload.to_string()).get("health") == "ok"
+
+
 def _run(case: dict, through_service: bool, warmup: float, history_dir: str = "") -> dict:
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -103,8 +108,8 @@ def _run(case: dict, through_service: bool, warmup: float, history_dir: str = ""
     if through_service:
         service = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", ep], env=env, stderr=subprocess.DEVNULL)
         session = zenoh.open(_conf(connect=ep))
-        deadline = time.monotonic() + 60
-        while not [r for r in session.liveliness().get("posedot/@alive/*") if r.ok]:
+        deadline = time.monotonic() + 300
+        while not _healthy(session):  # kernels loaded and the history read back: a cold cache is not measured
             if time.monotonic() > deadline:
                 raise RuntimeError("the service did not start")
             time.sleep(0.2)
