@@ -14,6 +14,8 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from posedot_service.disk import DiskHistory
 
@@ -200,3 +202,30 @@ def test_a_second_service_on_the_same_file_keeps_memory_only_and_says_why(tmp_pa
     first.close()
     assert second.open()
     second.close()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(damage=st.lists(st.tuples(st.floats(0, 1), st.binary(min_size=1, max_size=300)), min_size=1, max_size=4),
+       cut=st.one_of(st.none(), st.floats(0.05, 1)))
+def test_a_damaged_file_never_stops_the_start_and_gives_back_only_what_was_written(tmp_path_factory, damage, cut):
+    path = tmp_path_factory.mktemp("damaged") / "h.sqlite3"
+    disk = DiskHistory(path, 1e6, 10**6, 1 << 30)
+    disk.open()
+    for c in range(30):  # each row tells its key: whatever comes back can be checked
+        keys = 100.0 + c * 0.1 + np.arange(10) * 0.01
+        disk.write([("pose", f"b{b}", keys + b, np.repeat((keys + b)[:, None], 8, axis=1)) for b in range(3)])
+    disk.close()
+    data = bytearray(path.read_bytes())
+    for at, junk in damage:
+        k = int(at * (len(data) - 1))
+        data[k : k + len(junk)] = junk
+    if cut is not None:
+        data = data[: int(cut * len(data))]
+    path.write_bytes(bytes(data))
+    again = DiskHistory(path, 1e6, 10**6, 1 << 30)
+    again.open()  # never raises
+    if again.db is not None:
+        for _, body, _, keys, rows in again.load():
+            assert body in {"b0", "b1", "b2"} and np.array_equal(rows, np.repeat(keys[:, None], 8, axis=1))
+            assert np.all(np.diff(keys) > 0)
+    again.close()

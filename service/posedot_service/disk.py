@@ -14,6 +14,7 @@ from __future__ import annotations
 import fcntl
 import sqlite3
 import time
+import urllib.parse
 import zlib
 from pathlib import Path
 
@@ -64,12 +65,12 @@ class DiskHistory:
         except OSError as exc:
             self.problem = f"cannot use {self.path.parent}: {exc.strerror or exc}; the history is kept in memory only"
             return False
-        damage = self._damage()
-        if damage is not None:
-            self._set_aside(damage)
         try:
+            damage = self._damage()
+            if damage is not None:
+                self._set_aside(damage)
             self.db = self._connect(self.path)
-        except sqlite3.Error as exc:
+        except (sqlite3.Error, OSError) as exc:
             self.problem = f"cannot open {self.path}: {exc}; the history is kept in memory only"
             self.db = None
             return False
@@ -91,7 +92,7 @@ class DiskHistory:
         if not self.path.exists():
             return None
         try:
-            db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+            db = sqlite3.connect(self.path)  # read-write: after a SIGKILL, reading needs the log recovered
             try:
                 result = [r[0] for r in db.execute("PRAGMA quick_check")]
                 if result != ["ok"]:
@@ -115,7 +116,7 @@ class DiskHistory:
         found = 0
         try:
             fresh = self._connect(self.path)
-            old = sqlite3.connect(f"file:{aside}?mode=ro", uri=True)
+            old = sqlite3.connect(f"file:{urllib.parse.quote(str(aside))}?mode=ro", uri=True)
             try:
                 ids = [r[0] for r in old.execute("SELECT id FROM chunks ORDER BY id")]
             except sqlite3.Error:
