@@ -136,6 +136,10 @@ class Bodies:
         """The body's next seq in mode, after a history read back from disk."""
         self._next_seq[mode][slot] = max(self._next_seq[mode][slot], next_seq)
 
+    def shift_sequence(self, mode: str, slot: int, shift: int) -> None:
+        """The body's numbering in mode moved by shift: a handover continues its old owner's."""
+        self._next_seq[mode][slot] += shift
+
     def idle(self, now: float, timeout: float) -> list[Track]:
         n = len(self.by_slot)
         return [self.by_slot[s] for s in np.flatnonzero(self.last_seen[:n] < now - timeout).tolist() if self.by_slot[s] is not None]

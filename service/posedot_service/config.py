@@ -158,6 +158,14 @@ class HistorySettings(_Section):
         return self
 
 
+class GroupSettings(_Section):
+    # instances of one prefix share the bodies: each body is published and answered by one of them
+    # (the others estimate it too, to take over); false: every instance does everything
+    share: bool = True
+    join_after: PositiveFloat = 1.0  # s after warm-up (and at least two windows) before this instance takes bodies
+    handover_timeout: PositiveFloat = 1.0  # s a joiner waits for the old owner's word before taking a body anyway
+
+
 class QueueSettings(_Section):
     size: PositiveInt = 100_000  # samples waiting for the worker
     max_bytes: PositiveInt = 64 << 20  # and their payloads' bytes
@@ -180,6 +188,7 @@ class Settings(_Section):
     estimator: EstimatorSettings = EstimatorSettings()
     output: OutputSettings = OutputSettings()
     history: HistorySettings = Field(default_factory=HistorySettings)  # its dir is read when settings are made
+    group: GroupSettings = GroupSettings()
     queue: QueueSettings = QueueSettings()
     watchdog: WatchdogSettings = WatchdogSettings()
     imu: dict[str, ImuSettings] = {}  # body name (or "*") -> virtual IMU

@@ -116,12 +116,15 @@ class StateOutputs:
             return False
         return True
 
-    def publish(self, mode: str, slots: np.ndarray, est: posedot.Estimates, seq: np.ndarray) -> bool:
-        """The puts of one engine push (seq: each estimate's, see Bodies.sequence); counts what went out per body.
-        Whether anything was put."""
+    def publish(self, mode: str, slots: np.ndarray, est: posedot.Estimates, seq: np.ndarray, allowed=None) -> bool:
+        """The puts of one engine push (seq: each estimate's, see Bodies.sequence; allowed: which this instance puts,
+        None for all); counts what went out per body. Whether anything was put."""
         bodies = self.bodies
         own = self.matched[slots]
         framed = bodies.framed[slots] & self._frame_matched
+        if allowed is not None:
+            own &= allowed
+            framed &= allowed
         sent = own | framed
         if not sent.any():
             return False

@@ -105,6 +105,7 @@ class Queries:
         self._status = status  # (since, lock_timeout) -> the @status reply
         self._watchdog = watchdog  # told of each thread's progress, and of its waits for work
         self._queue: queue.Queue = queue.Queue()  # bounded in on_query; None wakes a thread to stop
+        self.answers = lambda body: True  # this instance answers the body's queries (its group's owner)
 
     def has_work(self) -> bool:
         return not self._queue.empty()
@@ -201,7 +202,8 @@ class Queries:
         store = self.store
         with self._lock:
             poses, estimates, names = store.take_pending()
-            tracks = [t for b, t in self.bodies.tracks.items() if query.key_expr.intersects(zenoh.KeyExpr(f"{self.prefix}/{b}/{what}"))]
+            tracks = [t for b, t in self.bodies.tracks.items()
+                      if self.answers(b) and query.key_expr.intersects(zenoh.KeyExpr(f"{self.prefix}/{b}/{what}"))]
             store.lock.acquire()
         try:
             store.fold(poses, estimates, names)

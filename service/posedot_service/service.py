@@ -24,13 +24,14 @@ from .config import Settings
 from .decoder import Decoder
 from .disk_writer import open_durable, restore
 from .engine import Engines
+from .group import Group
 from .ingest import InputQueue
 from .logs import RateLimitedLog
 from .outputs import StateOutputs
-from .queries import Queries
+from .queries import Queries, rows_to_estimates
 from .ros2_output import Ros2Output
 from .status import status_reply
-from .store import POSE_WIDTH, Store
+from .store import EST_WIDTH, POSE_WIDTH, Store
 from .warmup import warm_up
 from .watchdog import Watchdog
 
@@ -61,6 +62,8 @@ class Service:
         self.disk, self.disk_file = None, None  # the DiskWriter (durable history) and its DiskHistory, if any
         self.watchdog = Watchdog(s.watchdog.stall_timeout, self._fail)
         self.queries = Queries(s, self.bodies, self.store, self.lock, self.status, self.watchdog)
+        self.group = Group(s, session, self.bodies, self.counters)
+        self.queries.answers = self.group.answers
         self.on_failure = None  # called with the reason once the service is unhealthy (posedot serve exits then)
         self.latency: deque = deque(maxlen=100_000)  # seconds from a sample's arrival to the last put of the cycle that took it
         self.arrival: deque = deque(maxlen=100_000)  # each of those samples' arrival (wall time)
@@ -109,12 +112,14 @@ class Service:
         self._declared.append(z.declare_queryable(f"{self.prefix}/@status", self.queries.on_status))
         self.outputs.declare_frames()
         self._token = z.liveliness().declare_token(f"{self.prefix}/@alive/{s.instance}")
+        self.group.declare()
         if self.ros is not None:
             self._declared.append(self.ros.node_token())
         log.info("posedot %s: %s -> %s/<body>/state", s.instance, self.decoder.pose_expr, self.prefix)
 
     def stop(self) -> None:
         """Stop taking input, drain the queue, emit what is pending, undeclare everything."""
+        self.group.leave()  # first: the others take this one's bodies over while it drains
         for d in self._subscribers:  # first: no new input
             d.undeclare()
         self._subscribers.clear()
@@ -162,6 +167,13 @@ class Service:
         finally:
             self.warm.set()
         log.info("kernels ready in %.1f s", time.monotonic() - started)
+        e = self.settings.estimator
+        span = e.window if e.window is not None else 0.0
+        threading.Timer(max(self.settings.group.join_after, 2 * span), self._join).start()
+
+    def _join(self) -> None:
+        if self._running.is_set() and self.watchdog.failure is None:
+            self.group.join()
 
     def _fail(self, reason: str) -> None:
         """Unhealthy: said in @status, the liveliness token withdrawn, the owner told (posedot serve exits)."""
@@ -170,11 +182,13 @@ class Service:
             self.on_failure(reason)
 
     def _withdraw_token(self) -> None:
+        self.group.leave()
         token, self._token = self._token, None
         if token is not None:
             token.undeclare()
 
     def _new_body(self, track: Track) -> None:
+        self.group.new_body(track.slot)
         self.outputs.add_body(track)
         if self.ros is not None:
             self.ros.declare(track)
@@ -216,6 +230,9 @@ class Service:
                 continue
             if taken:
                 continue
+            if self.group.pending():  # membership and handovers move on without input too
+                with self.lock:
+                    self.group.poll(self._republish)
             if stopping:
                 return  # the subscribers are gone, and everything they held is estimated
             time.sleep(nap)
@@ -242,6 +259,7 @@ class Service:
         """
         self._put_done = None
         self.outputs.poll_matching(time.monotonic())  # before publishing, even after idling; a pass reads 32 keys a cycle
+        self.group.poll(self._republish)
         chunks = self.decoder.decode(items)
         for ns in (False, True):
             if chunks[ns]:
@@ -270,6 +288,7 @@ class Service:
                     self._publish(mode, out, est)  # a gap: its pending centred estimates
                     engine.reset_slot(track.slot)
             self.store.clear_slot(track.slot)
+            self.group.forget(track.slot)
             self.outputs.remove_body(track)
             Ros2Output.undeclare(track)
             self.bodies.evict(track)
@@ -291,10 +310,12 @@ class Service:
         bodies = self.bodies
         bodies.estimated += np.bincount(slots, minlength=len(bodies.estimated))  # np.add.at costs ~9 µs a call
         seq = bodies.sequence(mode, slots)
-        if self.outputs.publish(mode, slots, est, seq):
+        allowed = self.group.allowed(mode, slots, est.t, seq)
+        if self.outputs.publish(mode, slots, est, seq, allowed):
             self._put_done = time.time()
         if self.ros is not None and mode == self.settings.estimator.modes[0]:
-            self.ros.publish([bodies.by_slot[b] for b in slots.tolist()], est)
+            ros = est if allowed is None else est.take(np.flatnonzero(allowed))
+            self.ros.publish([bodies.by_slot[b] for b in (slots if allowed is None else slots[allowed]).tolist()], ros)
             self._put_done = time.time()
         self.store.add_estimates(mode, slots, est, seq)
 
@@ -321,6 +342,23 @@ class Service:
         rows[good, 3:7] = (Q[keep] / np.where(norm[keep] > 0, norm[keep], 1.0)[:, None])[good]
         rows[good, 7] = 1.0
         self.store.add_poses(slots[keep], t[keep], rows)
+
+    def _republish(self, slot: int, mode: str, t, seq: int) -> bool:
+        """A body taken over at state t (numbered seq by its old owner): its history renumbered to agree, and its
+        states from t on put. False while this instance has not yet made state t."""
+        track, store = self.bodies.by_slot[slot], self.store
+        poses, estimates, names = store.take_pending()  # the worker holds the service's lock already
+        with store.lock:
+            store.fold(poses, estimates, names)
+            got = store.renumber_from(mode, track, t, seq)
+        if got is None:
+            return False
+        self.bodies.shift_sequence(mode, slot, got[2])
+        keys, rows = got[0], got[1]
+        if len(keys):
+            est = rows_to_estimates(keys, rows, self.settings.estimator, mode)
+            self.outputs.publish(mode, np.full(len(keys), slot, np.int64), est, rows[:, EST_WIDTH - 1].astype(np.int64))
+        return True
 
     # -- history folds ------------------------------------------------------------------
     def _folder(self) -> None:

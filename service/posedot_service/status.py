@@ -15,11 +15,12 @@ def percentiles(seconds: np.ndarray) -> dict:
     return {"samples": int(len(seconds)), "p50": round(float(p50), 3), "p99": round(float(p99), 3), "max": round(float(seconds.max() * 1e3), 3)}
 
 
-def body_status(bodies, engines, last_t: dict) -> dict:
+def body_status(bodies, engines, last_t: dict, owner=lambda slot: None) -> dict:
     out, now = {}, time.time()
     for name, tr in bodies.tracks.items():
         latency = bodies.latency_ms[tr.slot]
         out[name] = {
+            "owner": owner(tr.slot),  # the group's instance that publishes it and answers for it
             "received": int(bodies.received[tr.slot]),
             "rejected": dict(tr.rejected),
             "estimated": int(bodies.estimated[tr.slot]),
@@ -51,12 +52,14 @@ def status_reply(service, since: float | None = None, lock_timeout: float | None
     """
     s = service.settings
     timeout = -1 if lock_timeout is None else lock_timeout
-    bodies, lat, arrival = {}, [], []
+    bodies, lat, arrival, group_status = {}, [], [], None
     last_t = service.store.last_keys(timeout)  # newest folded pose of each body
     busy = last_t is None
     if not busy and service.lock.acquire(timeout=timeout):
         try:
-            bodies = body_status(service.bodies, service.engines, last_t)
+            group = service.group
+            bodies = body_status(service.bodies, service.engines, last_t, group.owner if group.enabled else lambda slot: s.instance)
+            group_status = group.status()
             lat, arrival = list(service.latency), list(service.arrival)  # copies: the worker waits for this lock
         finally:
             service.lock.release()
@@ -89,6 +92,7 @@ def status_reply(service, since: float | None = None, lock_timeout: float | None
         },
         "queue": {"depth": len(service.input), "dropped": service.counters["dropped_queue"]},
         "history": history_status(service),
+        "group": group_status,
         "processing_latency_ms": {**percentiles(lat), "first_arrival_s": float(arrival.min()) if len(arrival) else None},
         "counters": dict(service.counters),
         "bodies": bodies,

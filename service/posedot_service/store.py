@@ -98,6 +98,18 @@ class Store:
                 self.sink.forget(names[slot], kind)
         table.append(slots, keys, rows)
 
+    def renumber_from(self, mode: str, track, t, seq: int):
+        """The body's states from t on, after renumbering all its states in mode so that state t is seq (under lock):
+        (keys, rows, the shift), or None if it has no state at or after t yet."""
+        hist = self.estimates.get((mode, track.ns))
+        if hist is None or hist.count(track.slot) == 0 or hist.keys(track.slot)[-1] < t:
+            return None
+        keys, rows = hist.keys(track.slot), hist.rows(track.slot)  # views into the table
+        first = int(np.searchsorted(keys, t, "left"))
+        shift = int(seq) - int(rows[first, EST_WIDTH - 1])
+        rows[:, EST_WIDTH - 1] += shift
+        return keys[first:].copy(), rows[first:].copy(), shift
+
     def clear_slot(self, slot: int) -> None:
         """Fold what is pending, then forget the slot in every table (the caller holds the service's lock)."""
         poses, estimates, names = self.take_pending()
