@@ -167,6 +167,39 @@ def _run(case: dict, through_service: bool, warmup: float, history_dir: str = ""
     }
 
 
+def put_cost(repeat: int, n: int = 20_000) -> dict:
+    """µs per put of a 400-byte state: a plain publisher against an AdvancedPublisher (cache of 1000, heartbeats),
+    with no subscriber and with one in another session on loopback; interleaved, medians of repeat."""
+    import zenoh.ext as ze
+
+    port = _free_port()
+    pub_s = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"], timestamping=True))
+    sub_s = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    payload = bytes(400)
+    pubs = {"plain": pub_s.declare_publisher("bench/plain"),
+            "advanced": ze.declare_advanced_publisher(pub_s, "bench/advanced", cache=ze.CacheConfig(max_samples=1000),
+                                                      sample_miss_detection=ze.MissDetectionConfig(heartbeat=0.5), publisher_detection=True)}
+    out: dict = {}
+    try:
+        for subscribed in (False, True):
+            subs = [sub_s.declare_subscriber(f"bench/{k}", lambda s: None) for k in pubs] if subscribed else []
+            time.sleep(0.5)
+            times = {k: [] for k in pubs}
+            for _ in range(repeat):
+                for k, pub in pubs.items():
+                    t0 = time.perf_counter()
+                    for _ in range(n):
+                        pub.put(payload)
+                    times[k].append((time.perf_counter() - t0) / n * 1e6)
+            for sub in subs:
+                sub.undeclare()
+            out["subscribed" if subscribed else "alone"] = {k: statistics.median(v) for k, v in times.items()}
+    finally:
+        sub_s.close()
+        pub_s.close()
+    return out
+
+
 CASES = {
     "per_pose_36k": {"bodies": 100, "rate": 360.0, "duration": 5.0, "frames": False},
     "per_pose_100k": {"bodies": 100, "rate": 1000.0, "duration": 5.0, "frames": False},
@@ -185,6 +218,11 @@ def main(args) -> int:
         return 2
     quick = args.quick
     results: dict = {}
+    if not args.case or "puts" in args.case:
+        cost = results["puts"] = put_cost(repeat, 2000 if quick else 20_000)
+        for where, c in cost.items():
+            print(f"puts, {'one subscriber' if where == 'subscribed' else 'no subscriber'}: plain {c['plain']:.2f} us, "
+                  f"advanced (cache 1000) {c['advanced']:.2f} us a put", flush=True)
     for name, case in CASES.items():
         if args.case and name not in args.case:
             continue

@@ -32,6 +32,10 @@ def _add_serve(sub, positive) -> None:
     sv.set_defaults(func=cmd_serve)
 
 
+_ADVANCED_HELP = ("publish on zenoh.ext AdvancedPublishers (a cache of 10000 poses a key, heartbeats), so that a service "
+                  "with [input] advanced = true gets back what a cut link lost")
+
+
 def _add_simulate(sub, positive) -> None:
     sm = sub.add_parser("simulate", help="publish simulated mocap poses (and their truth) on zenoh")
     sm.add_argument("--bodies", type=int, default=3)
@@ -47,6 +51,7 @@ def _add_simulate(sub, positive) -> None:
     sm.add_argument("--no-truth", action="store_true", help="do not publish sim/<body>/truth")
     sm.add_argument("--seed", type=int, default=0)
     sm.add_argument("--echo", action="store_true", help="print, once a second, the estimates received against the truth")
+    sm.add_argument("--advanced", action="store_true", help=_ADVANCED_HELP)
     _client_args(sm)
     sm.set_defaults(func=cmd_simulate)
 
@@ -59,6 +64,7 @@ def _add_replay(sub, positive, input_args) -> None:
     rp.add_argument("--loop", action="store_true", help="start over at the end, timestamps shifted to keep increasing")
     input_args(rp)
     rp.add_argument("--key", default="mocap/{body}/pose")
+    rp.add_argument("--advanced", action="store_true", help=_ADVANCED_HELP)
     _client_args(rp)
     rp.set_defaults(func=cmd_replay)
 
@@ -191,7 +197,7 @@ def cmd_replay(args) -> int:
     def work(session) -> int:
         try:  # sent in the units and quaternion order the service reads
             target = service_input(statuses(session)) if args.wait > 0 else None
-            sent = replay(session, args.input, body, key=args.key, speed=args.speed, loop=args.loop, format=args.format,
+            sent = replay(session, args.input, body, key=args.key, speed=args.speed, loop=args.loop, format=args.format, advanced_pub=args.advanced,
                           read=read, target=target)
         except (CsvError, ValueError) as exc:
             print(f"posedot replay: {exc}", file=sys.stderr)
@@ -252,6 +258,7 @@ def cmd_simulate(args) -> int:
             with_truth=not args.no_truth,
             seed=args.seed,
             echo=args.echo,
+            advanced_pub=args.advanced,
         )
         print(f"posedot simulate: sent {sent} poses", file=sys.stderr)
         return 0

@@ -42,6 +42,9 @@ class InputSettings(_Section):
     bodies: list[str] = []  # allow-list; empty: every body
     max_name_length: int = Field(default=128, ge=1, le=1024)  # longer body names are refused
     max_payload: PositiveInt = 1 << 20  # bytes; a larger sample is refused before decoding
+    # zenoh.ext AdvancedSubscribers: poses that a cut link lost are asked back from the caches of
+    # bridges that publish on AdvancedPublishers (posedot simulate/replay --advanced)
+    advanced: bool = False
 
     @field_validator("key")
     @classmethod
@@ -113,6 +116,12 @@ class OutputSettings(_Section):
     congestion_control: Literal["block", "drop"] = "drop"
     # estimates of poses that came in frames, one message per frame time; "" disables
     frame_key: str = "{prefix}/frame"
+    # each body's states on a zenoh.ext AdvancedPublisher: a cache of its last advanced_cache states and
+    # heartbeats, so that an AdvancedSubscriber with recovery gets back what a cut link lost; every
+    # state is then put, subscribed or not (the cache must hold it)
+    advanced: bool = False
+    advanced_cache: PositiveInt = 1000
+    advanced_heartbeat: PositiveFloat = 0.5  # s: how soon a subscriber notices it missed the last states
 
     @field_validator("frame_key")
     @classmethod

@@ -209,12 +209,12 @@ class DiskHistory:
         return sum(p.stat().st_size for p in (self.path, Path(str(self.path) + "-wal")) if p.exists())
 
     def close(self) -> None:
-        if self.db is not None:
+        db, self.db = self.db, None  # first: a history still being read back stops at its next chunk
+        if db is not None:
             try:
-                self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+                db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
             finally:
-                self.db.close()
-                self.db = None
+                db.close()
         if self._lock_file is not None:
             self._lock_file.close()
             self._lock_file = None

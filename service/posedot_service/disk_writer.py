@@ -57,13 +57,19 @@ class DiskWriter:
         return bool(self._items)
 
     def finish(self) -> None:
-        """Writes what is left (after the thread has stopped), then closes the file: a SIGTERM loses nothing."""
+        """Writes what is left (after the thread has stopped), then closes the file: a SIGTERM loses nothing.
+        Never raises: a stop must complete (a history still being read back at start may hold the file)."""
         with self._cv:
             items, self._items = self._items, []
         try:
             self._write(items)
-        finally:
+        except Exception as exc:  # noqa: BLE001
+            self.counters["history_disk_errors"] += 1
+            log.warning("history not all written to disk at stop: %s: %s", type(exc).__name__, exc)
+        try:
             self.disk.close()
+        except Exception as exc:  # noqa: BLE001
+            log.warning("history file not closed cleanly: %s: %s", type(exc).__name__, exc)
 
     # -- the writer's thread --------------------------------------------------------------
     def run(self, running: threading.Event, beat) -> None:

@@ -9,7 +9,7 @@ import zenoh
 
 import posedot
 
-from . import wire
+from . import advanced, wire
 from .bodies import Bodies, Track
 
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
@@ -57,10 +57,13 @@ class StateOutputs:
             self._grace[None] = time.monotonic() + MATCH_GRACE
 
     def add_body(self, track: Track) -> None:
-        pub = self.session.declare_publisher(f"{self.prefix}/{track.name}/state", encoding=_MSGPACK, congestion_control=self.congestion())
+        key, o = f"{self.prefix}/{track.name}/state", self.settings.output
+        pub = advanced.publisher(self.session, key, o.advanced, o.advanced_cache, o.advanced_heartbeat, encoding=_MSGPACK,
+                                 congestion_control=self.congestion())
+        if not o.advanced:
+            self._grace[track.slot] = time.monotonic() + MATCH_GRACE
         track.publisher = pub
         self.matched[track.slot] = True
-        self._grace[track.slot] = time.monotonic() + MATCH_GRACE
         if track.slot < len(self._puts):  # a slot freed by an evicted body
             self._puts[track.slot] = pub.put
         else:
@@ -91,7 +94,7 @@ class StateOutputs:
         start = self._match_cursor
         end = min(len(tracks), start + MATCH_BATCH)
         for track in tracks[start:end]:
-            if track is None:  # a free slot
+            if track is None or self.settings.output.advanced:  # a free slot; an advanced publisher always puts
                 continue
             matching = track.publisher.matching_status.matching
             if not self._in_grace(track.slot, matching, now):

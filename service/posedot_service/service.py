@@ -19,6 +19,7 @@ import zenoh
 import posedot
 from posedot.multistream import rejection
 
+from . import advanced
 from .bodies import Bodies, Track
 from .config import Settings
 from .decoder import Decoder
@@ -76,6 +77,7 @@ class Service:
         self._running = threading.Event()
         self._token = None  # the liveliness token, withdrawn when unhealthy
         self.warm = threading.Event()  # the kernels are compiled: estimation may start
+        self._join_timer: threading.Timer | None = None  # joins the group once the windows have filled
 
     # -- lifecycle ------------------------------------------------------------
     def start(self) -> None:
@@ -103,7 +105,7 @@ class Service:
             th.start()
         self._threads.append(dog)
         for kind, expr, encoding in self.decoder.inputs():
-            sub = z.declare_subscriber(expr, zenoh.handlers.FifoChannel(self.input.channel_size))
+            sub = advanced.subscriber(z, expr, zenoh.handlers.FifoChannel(self.input.channel_size), s.input.advanced)
             self.input.add_input(kind, sub.handler, encoding)
             self._subscribers.append(sub)
         for what in ("state", "estimate", "pose"):
@@ -119,6 +121,8 @@ class Service:
 
     def stop(self) -> None:
         """Stop taking input, drain the queue, emit what is pending, undeclare everything."""
+        if self._join_timer is not None:
+            self._join_timer.cancel()
         self.group.leave()  # first: the others take this one's bodies over while it drains
         for d in self._subscribers:  # first: no new input
             d.undeclare()
@@ -169,7 +173,9 @@ class Service:
         log.info("kernels ready in %.1f s", time.monotonic() - started)
         e = self.settings.estimator
         span = e.window if e.window is not None else 0.0
-        threading.Timer(max(self.settings.group.join_after, 2 * span), self._join).start()
+        self._join_timer = threading.Timer(max(self.settings.group.join_after, 2 * span), self._join)
+        self._join_timer.daemon = True
+        self._join_timer.start()
 
     def _join(self) -> None:
         if self._running.is_set() and self.watchdog.failure is None:

@@ -15,7 +15,7 @@ import zenoh
 from posedot import quaternion as quat
 from posedot.synthetic import truth
 
-from . import wire
+from . import advanced, wire
 
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 
@@ -41,15 +41,16 @@ def simulate(
     realtime: bool = True,
     t0: float | None = None,
     echo: bool = False,
+    advanced_pub: bool = False,
 ) -> int:
     """Publish `bodies` bodies at `rate` Hz for `duration` s (None: until interrupted). Returns poses sent."""
     rng = np.random.default_rng(seed)
     names = body_names(bodies)
     phase = rng.uniform(0, 100, bodies)
     speed = rng.uniform(0.5, 1.5, bodies)
-    pubs = {b: session.declare_publisher(key.replace("{body}", b), encoding=_MSGPACK) for b in names} if not frames else {}
+    pubs = {b: advanced.publisher(session, key.replace("{body}", b), advanced_pub, encoding=_MSGPACK) for b in names} if not frames else {}
     truth_pubs = {b: session.declare_publisher(f"sim/{b}/truth", encoding=_MSGPACK) for b in names} if with_truth else {}
-    frame_pub = session.declare_publisher(frame_key, encoding=_MSGPACK) if frames else None
+    frame_pub = advanced.publisher(session, frame_key, advanced_pub, encoding=_MSGPACK) if frames else None
     t_start = time.time() if t0 is None else t0
     wall0 = time.monotonic()
     chunk = max(1, int(rate // 10))  # compute a tenth of a second at a time

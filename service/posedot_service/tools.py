@@ -14,7 +14,7 @@ import zenoh
 from posedot.recordings import output_columns, read_poses
 from posedot.timebase import seconds
 
-from . import wire
+from . import advanced, wire
 from .config import InputSettings
 
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
@@ -32,7 +32,7 @@ _INPUT_DEFAULTS = {k: getattr(InputSettings(), k) for k in ("quat_order", "posit
 
 
 def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pose", speed: float = 1.0, loop: bool = False, format=None,
-           read: dict | None = None, target: dict | None = None) -> int:
+           read: dict | None = None, target: dict | None = None, advanced_pub: bool = False) -> int:
     """Publish a recording per the input contract at its own pace times speed (0: as fast as possible).
 
     read: how to read the file (read_poses' quat_order, columns, position_unit,
@@ -53,7 +53,8 @@ def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pos
     period = float(np.median(np.diff(secs))) if len(secs) > 1 else 0.0
     shift_s = secs[-1] - secs[0] + period
     per_unit = 1.0 if ns else NS_PER[target["time_unit"]] * 1e-9  # float t goes out in the service's unit; t_ns is ns by name
-    pub = session.declare_publisher(key.replace("{body}", body), encoding=_MSGPACK, congestion_control=zenoh.CongestionControl.BLOCK)
+    pub = advanced.publisher(session, key.replace("{body}", body), advanced_pub, encoding=_MSGPACK,
+                             congestion_control=zenoh.CongestionControl.BLOCK)
     tkey = "t_ns" if ns else "t"
     present = tab.present[keep]
     p = (tab.p[keep] / POSITION_UNITS[target["position_unit"]]).tolist()
