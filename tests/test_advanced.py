@@ -11,8 +11,9 @@ import msgpack
 import numpy as np
 import zenoh
 import zenoh.ext as ze
+from test_service import lab  # noqa: F401 - a fixture
 
-from posedot_service import Service, load_settings
+from posedot_service import Service, load_settings, wire
 
 from zenoh_helpers import config, endpoint, free_port, get, wait_for
 
@@ -101,3 +102,33 @@ def test_a_service_with_advanced_input_gets_back_the_poses_a_router_restart_cut(
         service.stop()
         srv.close()
         router.close()
+
+
+def test_the_sequence_numbers_a_bridge_sends_count_what_was_lost_on_the_way_in(lab):  # noqa: F811
+    """seq on single poses (the compiled and the generic reader), batches and frames: missing numbers counted per body."""
+    service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+
+    def pose(body, k, seq, json=False):
+        msg = {"t": 1.0 + 0.01 * k, "p": [0.0, 0.0, 0.0], "q": [1.0, 0, 0, 0], "seq": seq}
+        if json:
+            client.put(f"mocap/{body}/pose", wire.dumps(msg, wire.JSON), encoding=zenoh.Encoding("application/json"))
+        else:
+            client.put(f"mocap/{body}/pose", msgpack.packb(msg), encoding=MP)
+
+    for k, seq in enumerate([0, 1, 2, 5, 6, 9]):  # 3 and 4, 7 and 8 lost
+        pose("single", k, seq)
+        pose("viajson", k, seq, json=True)
+    client.put("mocap/batch/pose", msgpack.packb({"t": [1.0, 1.01, 1.02], "p": [[0.0] * 3] * 3, "q": [[1.0, 0, 0, 0]] * 3, "seq": [10, 11, 13]}),
+               encoding=MP)
+    for k, seq in enumerate([100, 101, 104, 3]):  # two lost, then the bridge restarted
+        client.put("mocap/frame", msgpack.packb({"t": 1.0 + 0.01 * k, "seq": seq, "bodies": {"f1": {"p": [0.0] * 3, "q": [1.0, 0, 0, 0]},
+                                                                                          "f2": {"valid": False}}}), encoding=MP)
+    client.put("mocap/bad/pose", msgpack.packb({"t": 1.0, "p": [0.0] * 3, "q": [1.0, 0, 0, 0], "seq": -1}), encoding=MP)
+    expected = {"single": (4, 0), "viajson": (4, 0), "batch": (1, 0), "f1": (2, 1), "f2": (2, 1)}
+
+    def counts():
+        bodies = service.status()["bodies"]
+        return {b: (bodies[b]["input_gaps"], bodies[b]["input_restarts"]) for b in expected if b in bodies}
+
+    wait_for(lambda: counts() == expected, what=f"the gaps counted: {expected}")
+    assert service.status()["counters"].get("malformed") == 1  # a negative seq is refused, and makes no body

@@ -39,7 +39,7 @@ canonical_frame = st.tuples(canonical_time, st.dictionaries(names, canonical_bod
 odd_value = st.one_of(number, st.none(), st.booleans(), st.text(max_size=3), st.lists(number, max_size=5), st.binary(max_size=3))
 odd_body = st.one_of(canonical_body, st.dictionaries(st.sampled_from(["p", "q", "valid", "x"]), odd_value, max_size=4), odd_value)
 odd_frame = st.dictionaries(
-    st.sampled_from(["t", "t_ns", "bodies", "extra"]),
+    st.sampled_from(["t", "t_ns", "bodies", "seq", "extra"]),
     st.one_of(odd_value, st.dictionaries(names, odd_body, max_size=4)),
     max_size=4,
 )
@@ -47,10 +47,12 @@ odd_frame = st.dictionaries(
 
 def _generic(payload: bytes):
     try:
-        t, found = wire.decode_frame(wire.loads(payload, wire.MSGPACK))
+        obj = wire.loads(payload, wire.MSGPACK)
+        t, found = wire.decode_frame(obj)
+        seq = wire.input_seq(obj, 1)[0]
     except InvalidPose as exc:
         return exc
-    return t, found
+    return t, found, seq
 
 
 def _same_number(a, b) -> bool:
@@ -59,9 +61,9 @@ def _same_number(a, b) -> bool:
 
 def _assert_same(fast, generic):
     assert not isinstance(generic, InvalidPose), f"fast path accepted what the generic one refuses: {generic}"
-    t, key, P, Q, valid = fast
-    gt, found = generic
-    assert type(t) is type(gt) and t == gt
+    t, key, P, Q, valid, seq = fast
+    gt, found, gseq = generic
+    assert type(t) is type(gt) and t == gt and seq == gseq
     assert fastwire.split_names(key) == [name for name, *_ in found]
     assert valid.tolist() == [v for *_, v in found]
     for i, (_, p, q, v) in enumerate(found):
@@ -120,12 +122,14 @@ def test_packed_state_messages_equal_the_reference_dicts(ns, with_imu):
 
 
 canonical_pose = st.tuples(canonical_time, canonical_body).map(lambda tb: {**tb[0], **tb[1]})
-odd_pose = st.dictionaries(st.sampled_from(["t", "t_ns", "p", "q", "valid", "x"]), odd_value, max_size=5)
+odd_pose = st.dictionaries(st.sampled_from(["t", "t_ns", "p", "q", "valid", "seq", "x"]), st.one_of(odd_value, st.integers(-3, 2**64)), max_size=5)
 
 
 def _generic_pose(payload: bytes):
     try:
-        return wire.decode_poses(wire.loads(payload, wire.MSGPACK))
+        obj = wire.loads(payload, wire.MSGPACK)
+        poses = wire.decode_poses(obj)
+        return [(*pose, seq) for pose, seq in zip(poses, wire.input_seq(obj, len(poses)))]
     except InvalidPose as exc:
         return exc
 
@@ -134,13 +138,14 @@ def _generic_pose(payload: bytes):
 @given(st.lists(st.tuples(st.one_of(canonical_pose, odd_pose), st.booleans()), min_size=1, max_size=8))
 def test_pose_messages_read_in_one_pass_as_the_generic_decoder_reads_each(messages):
     payloads = [msgpack.packb(m, use_bin_type=True, use_single_float=single) for m, single in messages]
-    ok, ns, t_f, t_i, P, Q, valid = fastwire.parse_poses(payloads)
+    ok, ns, t_f, t_i, P, Q, valid, seq = fastwire.parse_poses(payloads)
     for i, payload in enumerate(payloads):
         generic = _generic_pose(payload)
         if not ok[i]:
             continue
         assert not isinstance(generic, InvalidPose) and len(generic) == 1, generic
-        t, p, q, v = generic[0]
+        t, p, q, v, s = generic[0]
+        assert seq[i] == s
         assert (int(t_i[i]) if ns[i] else float(t_f[i])) == t and type(t) is (int if ns[i] else float)
         assert bool(valid[i]) == v
         if v:

@@ -82,6 +82,22 @@ def number_per_slot(slots, counter, out):
         counter[slots[i]] += 1
 
 
+@njit(cache=True)
+def count_seq_gaps(slots, seq, last, gaps, restarts):
+    """Input sequence numbers in arrival order: each jump past last + 1 adds its missing count to gaps[slot]; a number
+    at or below the last is a restart (a bridge started over). seq -1: none sent."""
+    for i in range(len(slots)):
+        s, q = slots[i], seq[i]
+        if q < 0:
+            continue
+        if last[s] >= 0:
+            if q > last[s] + 1:
+                gaps[s] += q - last[s] - 1
+            elif q <= last[s]:
+                restarts[s] += 1
+        last[s] = q
+
+
 class Bodies:
     """Every body's track and per-slot statistics, in arrays: a frame updates all its bodies at once.
 
@@ -105,6 +121,9 @@ class Bodies:
         self.received = np.zeros(cap, np.int64)
         self.estimated = np.zeros(cap, np.int64)
         self.published = np.zeros(cap, np.int64)  # estimates put, on the body's key or in a frame message
+        self.input_seq = np.full(cap, -1, np.int64)  # the last sequence number its bridge sent (-1: none yet)
+        self.input_gaps = np.zeros(cap, np.int64)  # poses missing by those numbers: lost on the way in
+        self.input_restarts = np.zeros(cap, np.int64)  # numbers that went back: the bridge started over
         self._next_seq = {mode: np.zeros(cap, np.int64) for mode in settings.estimator.modes}  # per mode: each body's next state's seq
         self.queued_at = np.zeros(cap)  # arrival (wall time) of the body's last sample in this cycle
         self.latency_ms = np.full(cap, np.nan)  # of that sample, arrival to put
@@ -132,6 +151,12 @@ class Bodies:
         number_per_slot(np.asarray(slots, np.int64), self._next_seq[mode], seq)
         return seq
 
+    def note_input_seq(self, slots, seq) -> None:
+        """Sequence numbers sent with poses (-1: none), in arrival order: missing ones counted per body."""
+        seq = np.asarray(seq, np.int64)
+        if len(seq) and seq.max() >= 0:
+            count_seq_gaps(np.asarray(slots, np.int64), seq, self.input_seq, self.input_gaps, self.input_restarts)
+
     def continue_sequence(self, mode: str, slot: int, next_seq: int) -> None:
         """The body's next seq in mode, after a history read back from disk."""
         self._next_seq[mode][slot] = max(self._next_seq[mode][slot], next_seq)
@@ -154,8 +179,9 @@ class Bodies:
             del self.key_slot[key]
         self._frame_layouts.clear()
         for a in (self.received, self.estimated, self.published, self.queued_at, self._rate_count, self.rate_hz, self.last_seen,
-                  *self._next_seq.values()):
+                  self.input_gaps, self.input_restarts, *self._next_seq.values()):
             a[slot] = 0
+        self.input_seq[slot] = -1
         self.latency_ms[slot] = np.nan
         self.slot_ns[slot] = -1
         self.framed[slot] = self.has_imu[slot] = False

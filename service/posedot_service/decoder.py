@@ -67,10 +67,10 @@ class Decoder:
             if self._xyzw:
                 p_Q = to_wxyz(parsed[5], "xyzw")
                 p_Q[~parsed[6]] = (1.0, 0.0, 0.0, 0.0)
-                parsed = (*parsed[:5], p_Q, parsed[6])
+                parsed = (*parsed[:5], p_Q, *parsed[6:])
             if self._scaled:
-                ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed
-                parsed = (ok, p_ns, p_tf * self._t_scale, p_ti, p_P * self._p_scale, p_Q, p_valid)
+                ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid, p_seq = parsed
+                parsed = (ok, p_ns, p_tf * self._t_scale, p_ti, p_P * self._p_scale, p_Q, p_valid, p_seq)
         if not (parsed is not None and len(plain) == len(items) and self._known_poses(items, parsed, chunks)):
             self._decode_each(items, plain, parsed, chunks)
         return chunks
@@ -81,7 +81,7 @@ class Decoder:
         False (nothing done): something needs the one-by-one path (a new or refused
         body, a message fastwire declined, a time type that differs from the body's).
         """
-        ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed
+        ok, p_ns, p_tf, p_ti, p_P, p_Q, p_valid, p_seq = parsed
         if not ok.all():
             return False
         bodies = self.bodies
@@ -94,6 +94,7 @@ class Decoder:
             return False
         n = len(bodies)
         bodies.received[:n] += np.bincount(slots, minlength=n)
+        bodies.note_input_seq(slots, p_seq)
         np.maximum.at(bodies.queued_at, slots, [item[4] for item in items])  # a body's latest sample sets it (repeated slots)
         for ns in (False, True):
             rows = p_ns == ns
@@ -149,7 +150,7 @@ class Decoder:
         return True
 
     def _parsed_pose(self, key, parsed, j, queued_at, cols) -> None:
-        _, p_ns, p_tf, p_ti, p_P, p_Q, p_valid = parsed
+        _, p_ns, p_tf, p_ti, p_P, p_Q, p_valid, p_seq = parsed
         bodies = self.bodies
         name = self._body_of(POSE, key)
         ns = bool(p_ns[j])
@@ -161,6 +162,7 @@ class Decoder:
             return
         bodies.key_slot[key] = track.slot
         bodies.received[track.slot] += 1
+        bodies.note_input_seq([track.slot], p_seq[j : j + 1])
         bodies.queued_at[track.slot] = queued_at
         if bodies.same_time_type(track, ns, t):
             valid = bool(p_valid[j])
@@ -180,13 +182,14 @@ class Decoder:
             else:
                 self.counters["malformed"] += 1
             return
-        for name, t, p, qv, valid in entries:
+        for name, t, p, qv, valid, seq in entries:
             if self._new_body_refused(name, t, p, qv, valid):
                 continue
             track = bodies.track(name)
             if track is None:
                 continue
             bodies.received[track.slot] += 1
+            bodies.note_input_seq([track.slot], [seq])
             bodies.queued_at[track.slot] = queued_at
             if kind == FRAME:
                 bodies.framed[track.slot] = True
@@ -196,26 +199,27 @@ class Decoder:
             cols[ns].add(track.slot, t, p if valid else _NO_P, qv if valid else _NO_Q, valid)
 
     def _entries(self, kind, body, payload, encoding) -> list:
-        """(body, t, p, q wxyz, valid) of a sample, by the generic codecs; InvalidPose names what is wrong."""
+        """(body, t, p, q wxyz, valid, seq) of a sample, by the generic codecs; InvalidPose names what is wrong."""
         if kind == ROS2_POSE:  # ROS 2 PoseStamped in CDR: stamp from the header, quaternion made wxyz
             t, _, p, qv = ros2.decode_pose_stamped(payload)
-            return [(body, t, p, qv, True)]
+            return [(body, t, p, qv, True, -1)]
         obj = wire.loads(payload, encoding)
         if kind == POSE:
-            entries = [(body, t, p, qv, valid) for t, p, qv, valid in wire.decode_poses(obj)]
+            poses = wire.decode_poses(obj)
+            entries = [(body, t, p, qv, valid, s) for (t, p, qv, valid), s in zip(poses, wire.input_seq(obj, len(poses)))]
         else:
             t, found = wire.decode_frame(obj)
-            entries = [(name, t, p, qv, valid) for name, p, qv, valid in found]
+            entries = [(name, t, p, qv, valid, s) for (name, p, qv, valid), s in zip(found, wire.input_seq(obj, len(found)))]
         if self._xyzw:  # the engines take wxyz
-            entries = [(n, t, p, qv if qv is None else to_wxyz(qv, "xyzw"), v) for n, t, p, qv, v in entries]
+            entries = [(n, t, p, qv if qv is None else to_wxyz(qv, "xyzw"), v, s) for n, t, p, qv, v, s in entries]
         if self._scaled:  # into metres and seconds
-            entries = [(n, t if isinstance(t, int) else t * self._t_scale, p if p is None else np.asarray(p, np.float64) * self._p_scale, qv, v)
-                       for n, t, p, qv, v in entries]
+            entries = [(n, t if isinstance(t, int) else t * self._t_scale, p if p is None else np.asarray(p, np.float64) * self._p_scale, qv, v, s)
+                       for n, t, p, qv, v, s in entries]
         return entries
 
     def _fast_frame(self, fast, queued_at: float, chunks: dict, cols: dict) -> bool:
         """A frame read by fastwire into chunks; False (nothing done) to decode it the generic way."""
-        t, names_key, P, Q, valid = fast
+        t, names_key, P, Q, valid, seq = fast
         ns = isinstance(t, int)
         bodies = self.bodies
         layout = bodies.frame_layout(names_key, ns)
@@ -232,6 +236,7 @@ class Decoder:
         for track in layout.mismatched:
             bodies.same_time_type(track, ns, t)
         bodies.received[layout.counted] += 1
+        bodies.note_input_seq(layout.counted, np.full(len(layout.counted), seq, np.int64))
         bodies.queued_at[layout.counted] = queued_at
         if len(layout.slots):
             if layout.keep is not None:

@@ -88,7 +88,7 @@ def _str(buf, pos):
     return pos, pos + n, pos + n
 
 
-_T, _T_NS, _BODIES, _P, _Q, _VALID = 1, 2, 3, 4, 5, 6
+_T, _T_NS, _BODIES, _P, _Q, _VALID, _SEQ = 1, 2, 3, 4, 5, 6, 7
 
 
 @njit(cache=True, inline="always")
@@ -98,6 +98,8 @@ def _key(buf, a, b):
     c = buf[a] if n else 0
     if n == 1:
         return _T if c == 116 else _P if c == 112 else _Q if c == 113 else 0  # t p q
+    if n == 3 and c == 115 and buf[a + 1] == 101 and buf[a + 2] == 113:  # seq
+        return _SEQ
     if n == 4 and c == 116 and buf[a + 1] == 95 and buf[a + 2] == 110 and buf[a + 3] == 115:  # t_ns
         return _T_NS
     if n == 5 and c == 118 and buf[a + 1] == 97 and buf[a + 2] == 108 and buf[a + 3] == 105 and buf[a + 4] == 100:  # valid

@@ -22,6 +22,8 @@ def body_status(bodies, engines, last_t: dict, owner=lambda slot: None) -> dict:
         out[name] = {
             "owner": owner(tr.slot),  # the group's instance that publishes it and answers for it
             "received": int(bodies.received[tr.slot]),
+            "input_gaps": int(bodies.input_gaps[tr.slot]),  # poses missing by the numbers ("seq") its bridge sent
+            "input_restarts": int(bodies.input_restarts[tr.slot]),  # times those numbers went back
             "rejected": dict(tr.rejected),
             "estimated": int(bodies.estimated[tr.slot]),
             "published": int(bodies.published[tr.slot]),

@@ -8,7 +8,7 @@ import posedot
 from posedot.multistream import PARALLEL_ROWS, MultiStreamingEstimator
 
 from . import fastwire, wire
-from .bodies import SlotBytes, number_per_slot
+from .bodies import SlotBytes, count_seq_gaps, number_per_slot
 
 
 def warm_up() -> None:
@@ -32,3 +32,4 @@ def warm_up() -> None:
     MultiStreamingEstimator(1, window=0.1, mode="causal", capacity=256).push(np.zeros(n, np.int64), np.arange(n) / 1000.0, np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)))
     fastwire.parse_frame(wire.dumps({"t": 0.0, "bodies": {"w": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}}}))
     fastwire.parse_poses([wire.dumps({"t": 0.0, "p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]})])
+    count_seq_gaps(np.zeros(1, np.int64), np.zeros(1, np.int64), np.full(1, -1, np.int64), np.zeros(1, np.int64), np.zeros(1, np.int64))

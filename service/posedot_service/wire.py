@@ -138,6 +138,20 @@ def _one(msg: dict, where: str) -> tuple:
     return t, _vector(msg, "p", 3, where), _vector(msg, "q", 4, where), True
 
 
+def input_seq(obj: Any, n: int) -> list[int]:
+    """The bridge's sequence numbers of a message's n poses, -1 where none was sent: a batch's "seq" is a list, one per
+    pose; a single pose's or a frame's is one integer (a frame's holds for every body in it)."""
+    seq = obj.get("seq") if isinstance(obj, dict) else None
+    if seq is None:
+        return [-1] * n
+    batch = isinstance(obj.get("t_ns" if "t_ns" in obj else "t"), (list, tuple))
+    items = seq if batch else [seq] * n
+    if not isinstance(items, (list, tuple)) or len(items) != n or not all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**63 for v in items):
+        raise InvalidPose("type", f"seq must be a non-negative integer{' per pose' if batch else ''}, got {seq!r}")
+    return list(items)
+
+
 def decode_frame(obj: Any) -> tuple[Any, list[tuple]]:
     """A decoded frame message -> (t, [(body, p, q, valid)])."""
     if not isinstance(obj, dict):

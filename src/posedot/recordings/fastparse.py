@@ -41,14 +41,10 @@ def _is_nan_text(buf, a, b):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _number(buf, a, b, pow10, end_slot):
-    """The float in buf[a:b] (trimmed) and True, or (0.0, False) if it is not one float() reads alike."""
-    i = a
-    neg = buf[i] == 45
-    if buf[i] == 43 or buf[i] == 45:
-        i += 1
-    m = np.uint64(0)
-    digits, e10, seen, exact = 0, 0, False, True
+def _mantissa(buf, i, b, m, digits, fraction):
+    """The digits at buf[i:] into m, up to 19 significant ones: (next i, m, digits, change of the decimal exponent,
+    exact: no nonzero digit dropped, seen: any digit). In the fraction each kept digit lowers the exponent."""
+    e10, exact, seen = 0, True, False
     while i < b and _is_digit(buf[i]):
         seen = True
         d = buf[i] - 48
@@ -56,23 +52,27 @@ def _number(buf, a, b, pow10, end_slot):
             if m > 0 or d > 0:
                 m = m * np.uint64(10) + np.uint64(d)
                 digits += 1
+            if fraction:
+                e10 -= 1
         else:
-            e10 += 1
+            if not fraction:
+                e10 += 1
             exact = exact and d == 0
         i += 1
-    if i < b and buf[i] == 46:
+    return i, m, digits, e10, exact, seen
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _number(buf, a, b, pow10, end_slot):
+    """The float in buf[a:b] (trimmed) and True, or (0.0, False) if it is not one float() reads alike."""
+    i = a
+    neg = buf[i] == 45
+    if buf[i] == 43 or buf[i] == 45:
         i += 1
-        while i < b and _is_digit(buf[i]):
-            seen = True
-            d = buf[i] - 48
-            if digits < 19:
-                if m > 0 or d > 0:
-                    m = m * np.uint64(10) + np.uint64(d)
-                    digits += 1
-                e10 -= 1
-            else:
-                exact = exact and d == 0
-            i += 1
+    i, m, digits, e10, exact, seen = _mantissa(buf, i, b, np.uint64(0), 0, False)
+    if i < b and buf[i] == 46:
+        i, m, digits, shift, exact_f, seen_f = _mantissa(buf, i + 1, b, m, digits, True)
+        e10, exact, seen = e10 + shift, exact and exact_f, seen or seen_f
     if not seen:
         return 0.0, False
     if i < b and (buf[i] | 32) == 101:
