@@ -34,7 +34,7 @@ CREATE TABLE IF NOT EXISTS chunks (
     width INTEGER NOT NULL,
     keys BLOB NOT NULL,      -- n little-endian keys
     rows BLOB NOT NULL,      -- n x width little-endian float64
-    crc INTEGER NOT NULL     -- zlib.crc32 of keys, then rows
+    crc INTEGER NOT NULL     -- zlib.crc32 of kind NUL body, then keys, then rows
 );
 CREATE INDEX IF NOT EXISTS chunks_by_body ON chunks (kind, body, t_last);
 """
@@ -144,11 +144,17 @@ class DiskHistory:
         self.skipped = 0
         if self.db is None:
             return
-        groups = self.db.execute("SELECT DISTINCT kind, body FROM chunks").fetchall()
-        for kind, body in groups:
+        db = self.db
+        db.text_factory = lambda b: b.decode("utf-8", "surrogateescape")  # a damaged name fails its CRC, not the read
+        groups = db.execute("SELECT kind, body, group_concat(id) FROM chunks GROUP BY kind, body").fetchall()
+        for kind, body, ids in groups:
             parts, last = [], None
-            for row in self.db.execute(f"SELECT {_COLUMNS} FROM chunks WHERE kind = ? AND body = ? ORDER BY id", (kind, body)):
-                if not _intact(row):
+            for chunk_id in sorted(int(i) for i in str(ids).split(",") if i.isdigit()):
+                try:  # one row at a time: a damaged one costs itself
+                    row = db.execute(f"SELECT {_COLUMNS} FROM chunks WHERE id = ?", (chunk_id,)).fetchone()
+                except sqlite3.Error:
+                    row = None
+                if row is None or not _intact(row):
                     self.skipped += 1
                     continue
                 ns, keys, rows = _arrays(row)
@@ -168,7 +174,7 @@ class DiskHistory:
             kb = memoryview(np.ascontiguousarray(keys, "<i8" if ns else "<f8")).cast("B")  # no copy where already so
             rb = memoryview(np.ascontiguousarray(rows, "<f8")).cast("B")
             scale = 1e-9 if ns else 1.0
-            crc = zlib.crc32(rb, zlib.crc32(kb))
+            crc = _crc(kind, body, kb, rb)
             records.append((kind, body, int(ns), float(keys[0]) * scale, float(keys[-1]) * scale, len(keys), rows.shape[1], kb, rb, crc))
             size += len(kb) + len(rb)
         with self.db:
@@ -220,11 +226,16 @@ class DiskHistory:
             self._lock_file = None
 
 
+def _crc(kind: str, body: str, kb, rb) -> int:
+    return zlib.crc32(rb, zlib.crc32(kb, zlib.crc32(f"{kind}\0{body}".encode("utf-8", "surrogatepass"))))
+
+
 def _intact(row) -> bool:
-    """The chunk's sizes agree and its CRC matches."""
+    """The chunk's fields have their types, its sizes agree and its CRC matches."""
     kind, body, ns, _, _, n, width, kb, rb, crc = row
-    return (isinstance(kb, bytes) and isinstance(rb, bytes) and n > 0 and len(kb) == 8 * n and len(rb) == 8 * n * width
-            and zlib.crc32(rb, zlib.crc32(kb)) == crc)
+    return (isinstance(kind, str) and isinstance(body, str) and isinstance(kb, bytes) and isinstance(rb, bytes)
+            and isinstance(n, int) and isinstance(width, int) and n > 0 and width > 0
+            and len(kb) == 8 * n and len(rb) == 8 * n * width and _crc(kind, body, kb, rb) == crc)
 
 
 def _arrays(row):

@@ -10,6 +10,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from .disk import DiskHistory
 from .store import EST_WIDTH, POSE_WIDTH
@@ -136,27 +137,39 @@ def _all(item):
 
 
 def _split(batch: dict, names, groups: dict) -> None:
-    """Chunks of many slots (per kind) into each body's part of groups: one sort per kind and time type."""
+    """Chunks of many slots (per kind) into each body's part of groups: one compiled pass per kind and time type."""
     for kind, chunks in batch.items():
         for ns in (False, True):
             mine = [c for c in chunks if (c[1].dtype.kind == "i") == ns]
             if not mine:
                 continue
             slots, keys, rows = (np.concatenate([c[k] for c in mine]) for k in range(3)) if len(mine) > 1 else mine[0]
-            for body, sl in _by_slot(slots, names):
-                groups[(kind, body)].append((keys[sl], rows[sl]))
+            starts = np.zeros(int(slots.max()) + 2, np.int64)
+            by_keys, by_rows = np.empty_like(keys), np.empty_like(rows)
+            group_by_slot(np.ascontiguousarray(slots, np.int64), keys, np.ascontiguousarray(rows), by_keys, by_rows, starts)
+            for slot in np.flatnonzero(np.diff(starts)).tolist():
+                name = names[slot] if slot < len(names) else None
+                if name is not None:
+                    a, b = int(starts[slot]), int(starts[slot + 1])
+                    groups[(kind, name)].append((by_keys[a:b], by_rows[a:b]))
 
 
-def _by_slot(slots: np.ndarray, names: list):
-    """(body name, index array) per slot present, each slot's rows in their order."""
-    order = np.argsort(slots, kind="stable")
-    sorted_slots = slots[order]
-    cuts = np.flatnonzero(np.diff(sorted_slots)) + 1
-    for part in np.split(order, cuts):
-        slot = int(slots[part[0]])
-        name = names[slot] if slot < len(names) else None
-        if name is not None:
-            yield name, part
+@njit(cache=True, nogil=True)
+def group_by_slot(slots, keys, rows, out_keys, out_rows, starts):
+    """Rows reordered by slot, each slot's in their order: slot s's are out_*[starts[s]:starts[s + 1]].
+    Without the GIL: the worker runs meanwhile (numpy's sort and fancy indexing held it for each call)."""
+    counts = np.zeros(len(starts) - 1, np.int64)
+    for i in range(len(slots)):
+        counts[slots[i]] += 1
+    for s in range(len(counts)):
+        starts[s + 1] = starts[s] + counts[s]
+    fill = starts[:-1].copy()
+    for i in range(len(slots)):
+        j = fill[slots[i]]
+        fill[slots[i]] += 1
+        out_keys[j] = keys[i]
+        for c in range(rows.shape[1]):
+            out_rows[j, c] = rows[i, c]
 
 
 def open_durable(settings, counters):
