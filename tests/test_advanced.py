@@ -49,6 +49,7 @@ def test_after_a_router_restart_an_advanced_subscriber_recovers_every_state_it_m
     loader = threading.Thread(target=feed, daemon=True)
     try:
         wait_for(lambda: get(consumer, "posedot/@status", timeout=2.0)[0], timeout=20, what="the service through the router")
+        wait_for(lambda: service.health == "ok", timeout=300, what="the kernels compiled (a fresh clone's first service test)")
         loader.start()
         wait_for(lambda: len(got) > 50, what="states through the router")
         router.close()  # cut off: the service goes on estimating, into its cache
@@ -81,6 +82,7 @@ def test_a_service_with_advanced_input_gets_back_the_poses_a_router_restart_cut(
     srv = zenoh.open(config(connect=endpoint(rport), mode="client", service=True))
     service = Service(settings, srv)
     service.start()
+    wait_for(lambda: service.health == "ok", timeout=300, what="the kernels compiled")
     sim = subprocess.Popen([sys.executable, "-m", "posedot", "simulate", "--bodies", "1", "--rate", "100", "--duration", "5",
                             "--no-truth", "--advanced", "--connect", endpoint(rport)], stderr=subprocess.PIPE, text=True)
     try:
@@ -107,6 +109,7 @@ def test_a_service_with_advanced_input_gets_back_the_poses_a_router_restart_cut(
 def test_the_sequence_numbers_a_bridge_sends_count_what_was_lost_on_the_way_in(lab):  # noqa: F811
     """seq on single poses (the compiled and the generic reader), batches and frames: missing numbers counted per body."""
     service, client = lab({"ESTIMATOR__MODES": '["causal"]'})
+    wait_for(lambda: service.health == "ok", timeout=300, what="the kernels compiled")
 
     def pose(body, k, seq, json=False):
         msg = {"t": 1.0 + 0.01 * k, "p": [0.0, 0.0, 0.0], "q": [1.0, 0, 0, 0], "seq": seq}

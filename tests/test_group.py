@@ -81,7 +81,7 @@ def _members(client, n):
         statuses = [m for _, m in get(client, "posedot/@status", timeout=2.0)[0]]
         ok = len(statuses) == n and all(m["group"] and m["group"]["joined"] and len(m["group"]["members"]) == n for m in statuses)
         return statuses if ok else None
-    return wait_for(joined, timeout=60, what=f"{n} instances joined")
+    return wait_for(joined, timeout=300, what=f"{n} instances joined")
 
 
 def _check_once(out, sent, after, gap=None):
