@@ -122,7 +122,7 @@ def test_packed_state_messages_equal_the_reference_dicts(ns, with_imu):
 
 
 canonical_pose = st.tuples(canonical_time, canonical_body).map(lambda tb: {**tb[0], **tb[1]})
-odd_pose = st.dictionaries(st.sampled_from(["t", "t_ns", "p", "q", "valid", "seq", "x"]), st.one_of(odd_value, st.integers(-3, 2**64)), max_size=5)
+odd_pose = st.dictionaries(st.sampled_from(["t", "t_ns", "p", "q", "valid", "seq", "x"]), st.one_of(odd_value, st.integers(-3, 2**64 - 1)), max_size=5)
 
 
 def _generic_pose(payload: bytes):

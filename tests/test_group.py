@@ -89,7 +89,8 @@ def _check_once(out, sent, after, gap=None):
     for body in BODIES:
         got = [m["t"] for m in out.messages(body)]
         twice = [t for t, c in Counter(got).items() if c > 1]
-        assert not twice, f"{body}: {len(twice)} states published twice"
+        assert not twice, f"{body}: {len(twice)} states published twice: " + repr(
+            [(m["t"], m["seq"]) for m in out.messages(body) if m["t"] in twice[:2]])
         want = [t for t in sent if t >= after]
         have = set(got)
         if gap is None:

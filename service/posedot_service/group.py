@@ -85,6 +85,15 @@ class Group:
         self._declared.append(z.liveliness().declare_subscriber(f"{self.key}/*", self._on_token, history=True))
         self._declared.append(z.declare_subscriber(f"{self.key}/handover/{self.me}", self._on_handover))
 
+    def discover(self, timeout: float = 2.0) -> None:
+        """The members now, asked before the worker takes input: the subscriber's history of tokens comes when it
+        comes, and until it has, an instance would think itself alone and publish every body."""
+        if not self.enabled:
+            return
+        for reply in self.session.liveliness().get(f"{self.key}/*", timeout=timeout):
+            if reply.ok is not None:
+                self._events.append(("put", str(reply.ok.key_expr).rsplit("/", 1)[-1]))
+
     def join(self) -> None:
         if self.enabled and self._token is None:
             self._token = self.session.liveliness().declare_token(f"{self.key}/{self.me}")

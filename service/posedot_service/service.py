@@ -159,6 +159,10 @@ class Service(Worker):
         except Exception:  # noqa: BLE001 - a kernel that did not warm compiles at its first use instead
             log.exception("warm-up failed; kernels compile at first use")
         try:
+            self.group.discover()  # before any input: which bodies are this instance's
+        except Exception:  # noqa: BLE001 - the liveliness subscriber still brings the members
+            log.exception("group members not asked for")
+        try:
             if self.disk is not None:  # the history read back before the worker takes input: its times come first
                 restore(self.disk_file, self.bodies, self.store, self.lock, self.counters, self.settings.estimator.modes)
         except Exception:  # noqa: BLE001 - what could not be read back is lost, the service goes on
