@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 from .disk import DiskHistory
-from .store import EST_WIDTH, POSE_WIDTH
+from .store import EST_WIDTH, POSE_WIDTH, slot_name
 
 log = logging.getLogger("posedot.service")
 COMMIT_EVERY = 0.25  # seconds between commits: what a SIGKILL can cost at most, with the fold interval
@@ -97,36 +97,28 @@ class DiskWriter:
                 return
 
     def _write(self, items: list) -> None:
-        """The items in order, in as few commits as the forgets allow: one chunk per kind and body each."""
-        groups: dict = defaultdict(list)  # (kind, body) -> [(keys, rows)], in order
+        """The items in order, in as few commits as the forgets allow: one chunk per kind, body and time type each."""
+        groups: dict = defaultdict(list)  # (kind, body, ns) -> [(keys, rows)], in order
         batch, names = defaultdict(list), None  # the chunks of consecutive folds that name the slots alike
         for item in items:
-            if item[0] == "fold" and (names is None or item[3] == names):
-                names = item[3]
-                for kind, chunks in (("pose", item[1]), *item[2].items()):
-                    batch[kind] += chunks
-                continue
-            _split(batch, names, groups)
-            batch, names = defaultdict(list), None
+            if item[0] == "forget" or (names is not None and item[3] != names):
+                _split(batch, names, groups)
+                batch, names = defaultdict(list), None
             if item[0] == "forget":
                 self._flush(groups)
                 self.disk.forget(item[1], item[2])
-            else:
-                names = item[3]
-                for kind, chunks in (("pose", item[1]), *item[2].items()):
-                    batch[kind] += chunks
+                continue
+            names = item[3]
+            for kind, chunks in (("pose", item[1]), *item[2].items()):
+                batch[kind] += chunks
         _split(batch, names, groups)
         self._flush(groups)
 
     def _flush(self, groups: dict) -> None:
         if not groups:
             return
-        chunks = []
-        for (kind, body), parts in groups.items():
-            for ns in (False, True):  # a slot reused by a body of the other time type within one commit
-                mine = [p for p in parts if (p[0].dtype.kind == "i") == ns]
-                if mine:
-                    chunks.append((kind, body, np.concatenate([p[0] for p in mine]), np.concatenate([p[1] for p in mine])))
+        chunks = [(kind, body, np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
+                  for (kind, body, _), parts in groups.items()]
         self.stats["written_bytes"] += self.disk.write(chunks)
         self.stats["commits"] += 1
         groups.clear()
@@ -148,10 +140,10 @@ def _split(batch: dict, names, groups: dict) -> None:
             by_keys, by_rows = np.empty_like(keys), np.empty_like(rows)
             group_by_slot(np.ascontiguousarray(slots, np.int64), keys, np.ascontiguousarray(rows), by_keys, by_rows, starts)
             for slot in np.flatnonzero(np.diff(starts)).tolist():
-                name = names[slot] if slot < len(names) else None
+                name = slot_name(names, slot)
                 if name is not None:
                     a, b = int(starts[slot]), int(starts[slot + 1])
-                    groups[(kind, name)].append((by_keys[a:b], by_rows[a:b]))
+                    groups[(kind, name, ns)].append((by_keys[a:b], by_rows[a:b]))
 
 
 @njit(cache=True, nogil=True)

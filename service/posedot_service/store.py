@@ -18,6 +18,11 @@ EST_WIDTH = N_OUT + 1 + 7 + 1  # solved row, n, p, q, seq
 POSE_WIDTH = 8  # p, q, present
 
 
+def slot_name(names: list, slot: int) -> str | None:
+    """The body a slot held when names was taken (take_pending), or None."""
+    return names[slot] if slot < len(names) else None
+
+
 class Store:
     """Chunks from the worker (under the service's lock) and the bounded histories (under `lock`).
 
@@ -94,7 +99,7 @@ class Store:
         for slot in table.stale_slots(slots, keys):  # its clock went back (after a restart): the older timeline goes
             table.clear(slot)
             kind, names = kind_names
-            if self.sink is not None and slot < len(names) and names[slot] is not None:
+            if self.sink is not None and slot_name(names, slot) is not None:
                 self.sink.forget(names[slot], kind)
         table.append(slots, keys, rows)
 
@@ -117,7 +122,7 @@ class Store:
             self.fold(poses, estimates, names)
             for table in (*self.poses.values(), *self.estimates.values()):
                 table.clear(slot)
-        if self.sink is not None and slot < len(names) and names[slot] is not None:
+        if self.sink is not None and slot_name(names, slot) is not None:
             self.sink.forget(names[slot])
 
     def last_keys(self, timeout: float = -1) -> dict | None:
