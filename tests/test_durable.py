@@ -3,6 +3,7 @@ file set aside at start with what it still holds, and retention on disk."""
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -18,6 +19,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from posedot_service.disk import DiskHistory
+from posedot_service.disk_child import encode, read_frames
+from posedot_service.disk_process import DiskProcess
+from posedot_service.disk_writer import DiskWriter, Pending
 
 from zenoh_helpers import config, endpoint, free_port, get, settle, wait_for
 
@@ -93,7 +97,22 @@ def test_after_a_sigterm_restart_every_pose_and_state_is_answered_and_seq_goes_o
     assert _status(client)["history"]["durable"] is True
 
 
-def test_after_a_sigkill_everything_older_than_a_second_before_the_kill_is_answered(served):
+def _writer_pid(proc) -> int:
+    """The history writer process that proc started (waits for it: it starts with the first fold)."""
+    def find():
+        for entry in os.listdir("/proc"):
+            try:
+                if entry.isdigit() and int(open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()[1]) == proc.pid \
+                        and b"disk_child" in open(f"/proc/{entry}/cmdline", "rb").read():
+                    return int(entry)
+            except (OSError, IndexError, ValueError):
+                continue
+        return None
+    return wait_for(find, what="the history writer process")
+
+
+@pytest.mark.parametrize("writer_too", [False, True], ids=["service", "service-and-writer"])
+def test_after_a_sigkill_everything_older_than_a_second_before_the_kill_is_answered(served, writer_too):
     proc, client = served()
     sent = []
     end = time.time() + 3.0
@@ -102,7 +121,10 @@ def test_after_a_sigkill_everything_older_than_a_second_before_the_kill_is_answe
         _send(client, "k", np.array([now]))
         sent.append(now)
         time.sleep(0.004)
+    writer = _writer_pid(proc)
     proc.kill()
+    if writer_too:  # as a container's kill does: the writer gets no time to commit what it holds
+        os.kill(writer, signal.SIGKILL)
     killed = time.time()
     proc.wait()
     proc, client = served()
@@ -111,6 +133,23 @@ def test_after_a_sigkill_everything_older_than_a_second_before_the_kill_is_answe
     assert len(old) > 100 and all(s in kept for s in old), f"{sum(s not in kept for s in old)} of {len(old)} lost"
     states = set(_times(client, "k", "state"))
     assert all(s in states for s in old)
+
+
+def test_a_writer_that_dies_is_started_again_and_the_folds_wait_for_it(served):
+    proc, client = served()
+    t = 1_700_000_000.0 + np.arange(600) / 200.0
+    _send(client, "w", t[:200])
+    wait_for(lambda: _status(client)["history"]["written_rows"] == 400, what="200 poses and states committed")
+    first = _writer_pid(proc)
+    os.kill(first, signal.SIGKILL)
+    _send(client, "w", t[200:])  # while the writer is down: they wait for the next one
+    wait_for(lambda: len(_times(client, "w", "state")) == 600, what="the states")
+    status = wait_for(lambda: (s := _status(client)) and s["counters"].get("history_disk_errors") and s, what="the death counted")
+    assert status["counters"].get("history_disk_dropped_rows", 0) == 0  # it had committed all it was sent
+    second = wait_for(lambda: (p := _writer_pid(proc)) != first and p, timeout=15, what="a new writer")
+    _stop(proc, signal.SIGTERM)
+    proc, client = served()
+    assert _times(client, "w", "pose") == t.tolist() and _times(client, "w", "state") == t.tolist(), second
 
 
 def test_a_truncated_store_starts_with_what_is_readable_and_says_so(served, tmp_path):
@@ -163,6 +202,72 @@ def test_the_store_reads_back_what_it_wrote_and_skips_a_damaged_chunk(tmp_path):
     disk.db.execute("UPDATE chunks SET rows = zeroblob(length(rows)) WHERE body = 'a' AND n = 5 AND id = 1")
     got = {(kind, body): keys for kind, body, ns, keys, rows in disk.load()}
     assert got[("pose", "a")].tolist() == k2.tolist() and disk.skipped == 1
+    disk.close()
+
+
+def test_folds_sent_as_frames_are_written_by_body_across_renamed_slots_and_forgets(tmp_path):
+    from collections import Counter
+
+    disk = DiskHistory(tmp_path / "h.sqlite3", 600.0, 100_000, 1 << 30)
+    disk.open()
+    writer = Pending(1 << 30, Counter())
+    rng = np.random.default_rng(5)
+    sent: dict = {}
+
+    def fold(names, n, t0, ns=False):
+        slots = rng.integers(0, len(names), n)
+        keys = np.empty(n, np.int64 if ns else np.float64)
+        for s in range(len(names)):  # each slot's keys increase, across folds too
+            mine = slots == s
+            keys[mine] = (t0 + np.arange(mine.sum()) * 1000) if ns else t0 + np.arange(mine.sum()) * 1e-3
+        rows = rng.normal(size=(n, 8))
+        for s, name in enumerate(names):
+            if name is None:  # a slot that lost its body: its rows are not written
+                continue
+            old = sent.get(("pose", name), (keys[:0], rows[:0]))
+            sent[("pose", name)] = np.concatenate([old[0], keys[slots == s]]), np.concatenate([old[1], rows[slots == s]])
+        writer.submit([("pose", slots, keys, rows)], list(names))
+
+    fold(["a", "b"], 300, 1.0)
+    fold(["a", "b"], 200, 2.0)
+    fold(["a", "b", "c"], 100, 3.0)  # a new slot: the names differ, so a new commit
+    writer.forget("b")
+    sent.pop(("pose", "b"))
+    fold(["a", None, "c"], 50, 4.0)
+    fold(["d"], 40, 7_000_000_000, ns=True)
+    frames = io.BytesIO(b"".join(bytes(memoryview(b).cast("B")) for item in writer.take() for b in encode(item)))
+    child = DiskWriter(disk, 1 << 30, Counter())  # what the writer process makes of the frames the service sends
+    read_frames(frames, child)
+    child.finish()
+    disk = DiskHistory(tmp_path / "h.sqlite3", 600.0, 100_000, 1 << 30)
+    disk.open()
+    got = {(kind, body): (keys, rows) for kind, body, ns, keys, rows in disk.load()}
+    assert sorted(got) == sorted(sent)
+    for key, (keys, rows) in sent.items():
+        assert got[key][0].dtype == keys.dtype and np.array_equal(got[key][0], keys) and np.array_equal(got[key][1], rows)
+    disk.close()
+
+
+@pytest.mark.parametrize("wait", [0.0, 0.1, 0.6])
+def test_a_writer_killed_mid_commit_loses_nothing_uncounted(tmp_path, wait):
+    from collections import Counter
+
+    disk = DiskHistory(tmp_path / "h.sqlite3", 600.0, 100_000, 1 << 30)
+    assert disk.open()
+    counters = Counter()
+    proxy = DiskProcess(disk, 1 << 30, counters)
+    n = 0
+    for k in range(20):
+        keys = 1000.0 + k + np.arange(50) / 100.0
+        proxy.submit([("pose", np.zeros(50, np.int64), keys, np.ones((50, 8)))], ["a"])
+        n += 50
+    proxy._send(proxy.take())
+    time.sleep(wait)
+    os.kill(proxy._child.pid, signal.SIGKILL)
+    proxy._child.wait()
+    proxy._stop_writer()
+    on_disk = sum(len(keys) for _, _, _, keys, _ in disk.load())
+    assert on_disk + counters["history_disk_dropped_rows"] >= n and counters["history_disk_dropped_rows"] <= n
     disk.close()
 
 

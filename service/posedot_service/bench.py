@@ -164,7 +164,17 @@ def _run(case: dict, through_service: bool, warmup: float, history_dir: str = ""
         "processing_ms_p50": status["processing_latency_ms"].get("p50") if status else None,
         "processing_ms_p99": status["processing_latency_ms"].get("p99") if status else None,
         "processing_samples": status["processing_latency_ms"]["samples"] if status else None,
+        "disk_dropped_rows": status["counters"].get("history_disk_dropped_rows", 0) if status else None,  # kept in memory only
     }
+
+
+def _ms(x) -> str:
+    return "n/a" if x is None or x != x else f"{x:.2f} ms"
+
+
+def _spread(runs: list) -> str:
+    """The runs' in-service p99s, in order: the noise behind the median."""
+    return "[" + ", ".join(_ms(r["processing_ms_p99"]).removesuffix(" ms") for r in runs) + "]"
 
 
 def put_cost(repeat: int, n: int = 20_000) -> dict:
@@ -247,11 +257,12 @@ def main(args) -> int:
             f"{name}: offered {s['offered_per_s']:.0f} poses/s ({case['bodies']} bodies at {case['rate']:g} Hz{', frames' if case['frames'] else ''}); "
             f"raw zenoh received {r['received_per_s']:.0f}/s, lost {r['lost']:.0f}, p50 {r['latency_ms_p50']:.2f} ms, p99 {r['latency_ms_p99']:.2f} ms; "
             f"through posedot {s['received_per_s']:.0f}/s, lost {s['lost']:.0f} (queue drops {s['queue_dropped']}, rejected {s['rejected']}), "
-            f"p50 {s['latency_ms_p50']:.2f} ms, p99 {s['latency_ms_p99']:.2f} ms (in the service: p50 {s['processing_ms_p50']} ms, "
-            f"p99 {s['processing_ms_p99']} ms, of {s['processing_samples']:.0f} samples); ratio {med['ratio_received_per_s']:.2f}; "
+            f"p50 {s['latency_ms_p50']:.2f} ms, p99 {s['latency_ms_p99']:.2f} ms (in the service: p50 {_ms(s['processing_ms_p50'])}, "
+            f"p99 {_ms(s['processing_ms_p99'])} {_spread(runs['service'])}, of {s['processing_samples']:.0f} samples); ratio {med['ratio_received_per_s']:.2f}; "
             f"with the history on disk {d['received_per_s']:.0f}/s, lost {d['lost']:.0f} (queue drops {d['queue_dropped']}), "
-            f"p50 {d['latency_ms_p50']:.2f} ms, p99 {d['latency_ms_p99']:.2f} ms (in the service: p50 {d['processing_ms_p50']} ms, "
-            f"p99 {d['processing_ms_p99']} ms); ratio {med['ratio_durable_received_per_s']:.2f}",
+            f"p50 {d['latency_ms_p50']:.2f} ms, p99 {d['latency_ms_p99']:.2f} ms (in the service: p50 {_ms(d['processing_ms_p50'])}, "
+            f"p99 {_ms(d['processing_ms_p99'])} {_spread(runs['durable'])}); ratio {med['ratio_durable_received_per_s']:.2f}; "
+            f"rows kept in memory only, past the disk writer's backlog: {d['disk_dropped_rows']:.0f}",
             flush=True,
         )
     if args.json:

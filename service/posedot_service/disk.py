@@ -53,12 +53,21 @@ class DiskHistory:
         self._lock_file = None
 
     # -- opening ------------------------------------------------------------------------
-    def open(self) -> bool:
-        """Opens (or creates) the file; True if the history is durable from now on."""
+    def open(self, lock_wait: float = 3.0) -> bool:
+        """Opens (or creates) the file; True if the history is durable from now on. Waits up to lock_wait seconds
+        for the lock: the writer of a service that just died finishes its last commit."""
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._lock_file = open(self.path.with_name(self.path.name + ".lock"), "w")
-            fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            deadline = time.monotonic() + lock_wait
+            while True:
+                try:
+                    fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.05)
         except BlockingIOError:
             self.problem = f"{self.path} is in use by another posedot; this one keeps its history in memory only"
             return False
@@ -75,6 +84,19 @@ class DiskHistory:
             self.db = None
             return False
         return True
+
+    def attach(self) -> bool:
+        """Connects to a file that open() (in the service's process) has locked and checked: the writer's side."""
+        try:
+            self.db = self._connect(self.path)
+        except sqlite3.Error as exc:
+            self.problem = f"cannot open {self.path}: {exc}; the history is kept in memory only"
+            return False
+        return True
+
+    def lock_fd(self) -> int:
+        """The lock file's descriptor, for the writer process to hold the lock as long as it writes."""
+        return self._lock_file.fileno()
 
     @staticmethod
     def _connect(path: Path) -> sqlite3.Connection:

@@ -3,7 +3,7 @@
 Threads: the worker (worker.py) takes the input from zenoh's channels (ingest),
 decodes it (decoder), tracks its bodies (bodies), estimates (engine) and publishes
 (outputs, ros2_output, as its group allows); another folds the histories (store);
-another writes them to disk (disk_writer); two answer queries (queries, status).
+another sends them to the disk writer's process (disk_process); two answer queries (queries, status).
 Bodies, engines and the store's chunks are shared under `lock`.
 """
 
@@ -20,7 +20,7 @@ from . import advanced
 from .bodies import Bodies, Track
 from .config import Settings
 from .decoder import Decoder
-from .disk_writer import open_durable, restore
+from .disk_process import open_durable, restore
 from .engine import Engines
 from .group import Group
 from .ingest import InputQueue

@@ -10,17 +10,13 @@ import posedot
 from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
 
 from .config import HistorySettings
+from .disk_writer import slot_name
 from .history import Histories
 from .queries import QueryOptions, sample_margin
 from .timerange import TimeRange
 
 EST_WIDTH = N_OUT + 1 + 7 + 1  # solved row, n, p, q, seq
 POSE_WIDTH = 8  # p, q, present
-
-
-def slot_name(names: list, slot: int) -> str | None:
-    """The body a slot held when names was taken (take_pending), or None."""
-    return names[slot] if slot < len(names) else None
 
 
 class Store:
@@ -64,12 +60,13 @@ class Store:
     # -- the histories (under lock) ------------------------------------------------------
     def fold(self, pose_chunks: list, est_chunks: dict, names: list) -> None:
         """Move poses and estimates of past cycles into the bodies' bounded histories, and hand them to the disk."""
+        folded = []  # (kind, slots, keys, rows): each table's append, handed to the disk as it is
         for ns in (False, True):
-            self._fold_into(self.poses, ns, ns, POSE_WIDTH, pose_chunks, ("pose", names))
+            folded.append(("pose", *self._fold_into(self.poses, ns, ns, POSE_WIDTH, pose_chunks, ("pose", names))))
             for mode, chunks in est_chunks.items():
-                self._fold_into(self.estimates, (mode, ns), ns, EST_WIDTH, chunks, (mode, names))
+                folded.append((mode, *self._fold_into(self.estimates, (mode, ns), ns, EST_WIDTH, chunks, (mode, names))))
         if self.sink is not None:
-            self.sink.submit(pose_chunks, est_chunks, names)
+            self.sink.submit([f for f in folded if len(f) > 1], names)
 
     def restore(self, kind: str, slot: int, keys: np.ndarray, rows: np.ndarray) -> None:
         """A body's history read back from disk, before anything new is folded (under lock)."""
@@ -82,12 +79,13 @@ class Store:
             table = tables[key] = Histories(POSE_WIDTH if pose else EST_WIDTH, s.duration, s.max_samples, ns=ns)
         table.append(np.full(len(keys), slot, np.int64), keys, rows)
 
-    def _fold_into(self, tables: dict, key, ns: bool, width: int, chunks: list, kind_names) -> None:
+    def _fold_into(self, tables: dict, key, ns: bool, width: int, chunks: list, kind_names) -> tuple:
         """One append of all chunks of a time type: each compiled call gives up the GIL, and taking it
-        back costs this thread and the worker a switch (up to the switch interval) whenever the worker is busy."""
+        back costs this thread and the worker a switch (up to the switch interval) whenever the worker is busy.
+        Returns the (slots, keys, rows) appended, or () if none."""
         mine = [c for c in chunks if (c[1].dtype.kind == "i") == ns]
         if not mine:
-            return
+            return ()
         if len(mine) == 1:
             slots, keys, rows = mine[0]
         else:
@@ -102,6 +100,7 @@ class Store:
             if self.sink is not None and slot_name(names, slot) is not None:
                 self.sink.forget(names[slot], kind)
         table.append(slots, keys, rows)
+        return slots, keys, rows
 
     def renumber_from(self, mode: str, track, t, seq: int):
         """The body's states from t on, after renumbering all its states in mode so that state t is seq (under lock):

@@ -9,8 +9,6 @@ from posedot.multistream import PARALLEL_ROWS, MultiStreamingEstimator
 
 from . import fastwire, wire
 from .bodies import SlotBytes, count_seq_gaps, number_per_slot
-from .disk_writer import group_by_slot
-from .store import EST_WIDTH, POSE_WIDTH
 
 
 def warm_up() -> None:
@@ -35,6 +33,3 @@ def warm_up() -> None:
     fastwire.parse_frame(wire.dumps({"t": 0.0, "bodies": {"w": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}}}))
     fastwire.parse_poses([wire.dumps({"t": 0.0, "p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]})])
     count_seq_gaps(np.zeros(1, np.int64), np.zeros(1, np.int64), np.full(1, -1, np.int64), np.zeros(1, np.int64), np.zeros(1, np.int64))
-    for keys in (np.zeros(1), np.zeros(1, np.int64)):  # the disk writer's, in both time types
-        for width in (POSE_WIDTH, EST_WIDTH):
-            group_by_slot(np.zeros(1, np.int64), keys, np.zeros((1, width)), np.empty_like(keys), np.empty((1, width)), np.zeros(2, np.int64))

@@ -1,0 +1,196 @@
+"""The durable history's writer in a process of its own (disk_child), so that no disk work holds the service's GIL
+or its CPU: the service's side, its supervision, and the read-back at start.
+
+The service sends each fold's arrays down a pipe as they are, one writev per fold, with the GIL
+released; the writer runs at the lowest CPU priority and reports its figures back as JSON lines.
+A writer that dies is started again; the rows it had not reported written are counted as lost.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from .disk import DiskHistory
+from .disk_child import COUNTED, encode
+from .disk_writer import Pending, fold_rows
+from .store import EST_WIDTH, POSE_WIDTH
+
+log = logging.getLogger("posedot.service")
+SEND_EVERY = 0.1  # seconds between sends: with the writer's commit interval, what a SIGKILL can cost at most
+_RESTART_AFTER = 5.0  # seconds before a writer that died is started again
+
+
+def open_durable(settings, counters):
+    """(DiskProcess, DiskHistory) for [history] dir, (None, DiskHistory) where it cannot be used, or (None, None)
+    for memory only: never raises, so the service always starts."""
+    h = settings.history
+    if not h.dir:
+        return None, None
+    prefix = re.sub(r"[^A-Za-z0-9._-]", "_", settings.output.prefix)
+    disk = DiskHistory(Path(h.dir).expanduser() / f"{prefix}.sqlite3", h.duration, h.max_samples, h.max_bytes)
+    if not disk.open():
+        log.warning("%s", disk.problem)
+        return None, disk
+    if disk.problem:
+        log.warning("%s", disk.problem)
+    return DiskProcess(disk, max(64 << 20, settings.queue.max_bytes), counters), disk
+
+
+class DiskProcess(Pending):
+    """The service's side: folds queued (bounded), sent every SEND_EVERY to the writer process, which it supervises."""
+
+    def __init__(self, disk: DiskHistory, max_pending: int, counters):
+        super().__init__(max_pending, counters)
+        self.disk = disk  # opened here (lock, damage check, read-back); the writer process writes it
+        self._child: subprocess.Popen | None = None
+        self._reports: threading.Thread | None = None  # reads the running writer's reports
+        self._sent_rows = self._written_rows = 0  # rows sent to the running writer, and reported written by it
+        self._not_before = 0.0  # a writer that died is started again from then on
+
+    def run(self, running: threading.Event, beat) -> None:
+        """Sends what is pending every SEND_EVERY until running is cleared, then once more. While a writer that died
+        waits to be started again, the folds wait too (bounded by max_pending)."""
+        while True:
+            beat()
+            stopping = not running.is_set()
+            if not stopping:
+                time.sleep(SEND_EVERY)
+            if stopping or self._writer_alive() or time.monotonic() >= self._not_before:
+                self._send(self.take())
+            if stopping:
+                return
+
+    def finish(self) -> None:
+        """Sends what is left, closes the pipe and waits for the writer to commit it: a SIGTERM loses nothing."""
+        self._send(self.take())
+        child, self._child = self._child, None
+        if child is not None:
+            try:
+                child.stdin.close()
+                child.wait(timeout=120)
+            except (OSError, subprocess.TimeoutExpired) as exc:
+                self.counters["history_disk_errors"] += 1
+                log.warning("the history writer did not finish: %s; stopping it", exc)
+                child.kill()
+            self._reports.join(timeout=5)
+            self._count_lost()
+        try:
+            self.disk.close()
+        except Exception as exc:  # noqa: BLE001 - a stop must complete
+            log.warning("history file not closed cleanly: %s: %s", type(exc).__name__, exc)
+
+    def _send(self, items: list) -> None:
+        if not items:
+            return
+        sent = 0
+        try:
+            fd = self._writer().stdin.fileno()
+            for item in items:
+                _write_all(fd, encode(item))
+                sent += 1
+                self._sent_rows += fold_rows([item])
+        except (OSError, ValueError) as exc:  # a writer that died or could not start
+            self.counters["history_disk_errors"] += 1
+            self.counters["history_disk_dropped_rows"] += fold_rows(items[sent:])
+            log.warning("history not written to disk: %s: %s", type(exc).__name__, exc)
+            self._stop_writer()
+
+    def _writer_alive(self) -> bool:
+        return self._child is not None and self._child.poll() is None
+
+    def _writer(self) -> subprocess.Popen:
+        """The writer process, started (again) if need be."""
+        if self._writer_alive():
+            return self._child
+        if self._child is not None:
+            log.warning("the history writer died (exit %s); starting another", self._child.returncode)
+            self.counters["history_disk_errors"] += 1
+            self._stop_writer()
+        d = self.disk
+        self._not_before = time.monotonic() + _RESTART_AFTER  # one that dies at once is not started in a loop
+        child = subprocess.Popen(
+            [sys.executable, "-m", "posedot_service.disk_child", str(d.path), repr(d.duration), str(d.max_samples), str(d.max_bytes)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(d.lock_fd(),), env={**os.environ, "PYTHONPATH": _path()},
+        )
+        self._child, self._sent_rows, self._written_rows = child, 0, 0
+        self._reports = threading.Thread(target=self._read_reports, args=(child,), name="posedot-disk-reports", daemon=True)
+        self._reports.start()
+        return child
+
+    def _stop_writer(self) -> None:
+        """A writer that died (or failed us) reaped; the rows sent to it and not reported written counted as lost
+        (it may have committed up to one commit's worth of them after its last report)."""
+        child, self._child = self._child, None
+        if child is not None:
+            child.kill()
+            child.wait()
+            self._reports.join(timeout=5)
+            self._count_lost()
+
+    def _count_lost(self) -> None:
+        self.counters["history_disk_dropped_rows"] += max(0, self._sent_rows - self._written_rows)
+        self._sent_rows = self._written_rows = 0
+
+    def _read_reports(self, child: subprocess.Popen) -> None:
+        """The writer's JSON lines: its figures into stats, its counters' growth into the service's."""
+        last: dict = {}
+        for line in child.stdout:
+            try:
+                report = json.loads(line)
+            except ValueError:
+                continue
+            self.stats.update({k: report[k] for k in self.stats if k in report})
+            self._written_rows = report.get("written_rows", 0)
+            for key in COUNTED:
+                self.counters[key] += report.get(key, 0) - last.get(key, 0)
+            last = report
+            if report.get("problem"):
+                self.disk.problem = report["problem"]
+                log.warning("history writer: %s", report["problem"])
+
+
+def _path() -> str:
+    """This package's directory and the caller's path, for the writer process (run from a source tree too)."""
+    here = str(Path(__file__).resolve().parent.parent)
+    return os.pathsep.join([here, *(p for p in sys.path if p)])
+
+
+def _write_all(fd: int, buffers: list) -> None:
+    """All of buffers written (os.writev may write part of them); the GIL is released while the kernel copies."""
+    views = [memoryview(b).cast("B") for b in buffers]
+    while views:
+        n = os.writev(fd, views)
+        while views and n >= len(views[0]):
+            n -= len(views[0])
+            views.pop(0)
+        if views and n:
+            views[0] = views[0][n:]
+
+
+def restore(disk: DiskHistory, bodies, store, lock, counters, modes) -> None:
+    """Each stored body's history back into memory, and its seq continued; before the worker takes any input."""
+    widths = {"pose": POSE_WIDTH}
+    for kind, body, ns, keys, rows in disk.load():
+        if rows.shape[1] != widths.get(kind, EST_WIDTH):
+            counters["history_not_restored"] += 1
+            continue
+        with lock:
+            track = bodies.track(body, count=False)
+            if track is None or (track.ns is not None and track.ns != ns):
+                counters["history_not_restored"] += 1
+                continue
+            bodies.set_time_type(track, ns)
+            with store.lock:
+                store.restore(kind, track.slot, keys, rows)
+            if kind in modes:
+                bodies.continue_sequence(kind, track.slot, int(rows[-1, EST_WIDTH - 1]) + 1)
+        counters["history_restored_rows"] += len(keys)
+    counters["history_skipped_chunks"] += disk.skipped
