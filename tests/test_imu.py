@@ -55,3 +55,39 @@ def test_bad_imu_settings():
         posedot.VirtualImu(lever_arm=(1, 2))
     with pytest.raises(ValueError, match="orientation"):
         posedot.VirtualImu(orientation=(2, 0, 0, 0))
+
+
+def test_imu_covariances_are_the_first_order_propagation_of_sigma_through_eq_47():
+    from types import SimpleNamespace
+
+    from posedot import quaternion as quat
+
+    rng = np.random.default_rng(3)
+    n = 4
+    est = SimpleNamespace(v=rng.normal(size=(n, 3)), omega=rng.normal(size=(n, 3)), a=rng.normal(size=(n, 3)),
+                          alpha=rng.normal(size=(n, 3)), q=quat.from_rotvec(rng.normal(size=(n, 3))),
+                          sigma_v=rng.uniform(0.01, 0.1, (n, 3)), sigma_omega=rng.uniform(0.01, 0.1, (n, 3)),
+                          sigma_a=rng.uniform(0.01, 0.1, (n, 3)), sigma_alpha=rng.uniform(0.01, 0.1, (n, 3)))
+    imu = posedot.VirtualImu(lever_arm=(0.1, -0.2, 0.05), orientation=quat.from_rotvec(np.array([[0.3, -0.2, 1.0]]))[0])
+    gyro, accel = imu.covariances(est)
+
+    def reading(field, k, i, h):  # the reading with one input component moved by h
+        moved = SimpleNamespace(**vars(est))
+        x = getattr(est, field).copy()
+        x[i, k] += h
+        setattr(moved, field, x)
+        return imu.measure(moved)
+
+    want_a, want_g = np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
+    for field in ("v", "omega", "a", "alpha"):  # numeric Jacobians, central differences
+        for k in range(3):
+            h = 1e-6
+            for i in range(n):
+                up, down = reading(field, k, i, h), reading(field, k, i, -h)
+                da, dg = (up.accel[i] - down.accel[i]) / (2 * h), (up.gyro[i] - down.gyro[i]) / (2 * h)
+                var = getattr(est, "sigma_" + field)[i, k] ** 2
+                want_a[i] += var * np.outer(da, da)
+                want_g[i] += var * np.outer(dg, dg)
+    np.testing.assert_allclose(accel, want_a, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(gyro, want_g, rtol=1e-6, atol=1e-12)
+    assert np.allclose(accel, accel.transpose(0, 2, 1)) and (np.linalg.eigvalsh(accel) > 0).all()

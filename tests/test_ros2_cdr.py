@@ -62,13 +62,31 @@ def test_twist_and_accel_stamped(t_ns, frame, a):
 
 
 def test_imu():
-    ours = ros2.encode_imu(1_700_000_000_123_456_789, "imu_link", [0.5, 0.5, 0.5, 0.5], [1, 2, 3], [4, 5, 9.81], [0.1, 0.2, 0.3], None)
+    gyro_cov, accel_cov = np.diag([0.1, 0.2, 0.3]), np.arange(9.0).reshape(3, 3)
+    ours = ros2.encode_imu(1_700_000_000_123_456_789, "imu_link", [0.5, 0.5, 0.5, 0.5], [1, 2, 3], [4, 5, 9.81], gyro_cov, accel_cov)
     msg = TS.deserialize_cdr(ours, ros2.IMU)
     assert msg.header.frame_id == "imu_link" and msg.header.stamp.nanosec == 123_456_789
     assert [msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z] == [1, 2, 3]
     assert msg.linear_acceleration.z == 9.81 and msg.orientation.w == 0.5
     np.testing.assert_array_equal(msg.angular_velocity_covariance, [0.1, 0, 0, 0, 0.2, 0, 0, 0, 0.3])
-    assert msg.orientation_covariance[0] == -1.0 and not msg.linear_acceleration_covariance.any()
+    np.testing.assert_array_equal(msg.linear_acceleration_covariance, np.arange(9.0))  # row-major
+    assert not msg.orientation_covariance.any()  # unknown, not "ignore the orientation" (-1)
+    nan = ros2.encode_imu(0, "i", [1, 0, 0, 0], [0, 0, 0], [0, 0, 0], np.full((3, 3), np.nan), None, np.eye(3) * 1e-4)
+    msg = TS.deserialize_cdr(nan, ros2.IMU)
+    assert not msg.angular_velocity_covariance.any() and msg.orientation_covariance[0] == 1e-4  # a σ not known: unknown
+
+
+def test_gid_is_xxh3_128_of_the_token_low_half_first():
+    token = "@ros2_lv/0/1f2e3d4c5b6a79880123456789abcdef/0/10/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/RIHS01_x/::,10:,:,:,,"
+    import xxhash
+
+    h = xxhash.xxh3_128_intdigest(token.encode())
+    g = ros2.gid(token)
+    assert int.from_bytes(g[:8], "little") == h & (2**64 - 1) and int.from_bytes(g[8:], "little") == h >> 64
+    assert ros2.qos_chunk(10) == "::,10:,:,:,," and ros2.qos_chunk(1, best_effort=True) == "2::,1:,:,:,," and ros2.qos_chunk(42) == "::,:,:,:,,"
+    humble = ros2.entity_token("MS", 0, "z", 0, 4, "posedot", "/vicon/a/pose", ros2.POSE_STAMPED, humble=True)
+    assert humble == "@ros2_lv/0/z/0/4/MS/%/%/posedot/%vicon%a%pose/geometry_msgs::msg::dds_::PoseStamped_/TypeHashNotSupported/::,10:,:,:,,"
+    assert ros2.topic_key(0, "/posedot/a/twist", ros2.TWIST_STAMPED, humble=True).endswith("/TypeHashNotSupported")
 
 
 def test_malformed_cdr_names_the_problem():

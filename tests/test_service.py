@@ -11,6 +11,7 @@ import pytest
 import zenoh
 
 import posedot
+from posedot import quaternion as quat
 from posedot.synthetic import jittered_times, truth
 from posedot_service import Service, load_settings, wire
 
@@ -354,7 +355,7 @@ def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
     from posedot_service import ros2
 
     ts = get_typestore(Stores.ROS2_JAZZY)
-    service, client = lab({"ROS2__PUBLISH": "true", "ESTIMATOR__MODES": '["causal"]', "IMU__r1__LEVER_ARM": "[0.1, 0, 0]"})
+    service, client = lab({"ROS2__PUBLISH": "true", "ROS2__ENABLED": "true", "ESTIMATOR__MODES": '["causal"]', "IMU__r1__LEVER_ARM": "[0.1, 0, 0]"})
     got = {}
 
     def on(sample):
@@ -376,11 +377,13 @@ def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
     vec = lambda v: [v.x, v.y, v.z]  # noqa: E731
     accel_key = ros2.topic_key(0, "/posedot/r1/accel", ros2.ACCEL_STAMPED)
     wait_for(lambda: len(got.get(accel_key, [])) == len(valid), what="AccelStamped messages")
-    for key, msgtype, linear, angular in ((twist_key, ros2.TWIST_STAMPED, "v", "omega"), (accel_key, ros2.ACCEL_STAMPED, "a", "alpha")):
+    ros_accel = quat.rotate_inverse(ref.q, ref.a_world)  # Rᵀ·a_world: what ROS means by an AccelStamped
+    np.testing.assert_allclose(ros_accel, ref.a + np.cross(ref.omega, ref.v), rtol=0, atol=1e-9 * np.abs(ros_accel[valid]).max())
+    for key, msgtype, linear, angular in ((twist_key, ros2.TWIST_STAMPED, ref.v, ref.omega), (accel_key, ros2.ACCEL_STAMPED, ros_accel, ref.alpha)):
         msgs = [ts.deserialize_cdr(payload, msgtype) for payload, _, _ in got[key]]
         body = [m.twist if msgtype == ros2.TWIST_STAMPED else m.accel for m in msgs]
-        for field, name in ((lambda b: b.linear, linear), (lambda b: b.angular, angular)):
-            want = getattr(ref, name)[valid]
+        for field, name, values in ((lambda b: b.linear, "linear", linear), (lambda b: b.angular, "angular", angular)):
+            want = values[valid]
             np.testing.assert_allclose([vec(field(b)) for b in body], want, rtol=0, atol=1e-9 * np.abs(want).max(), err_msg=f"{msgtype} {name}")
         assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs] == stamps
         assert all(m.header.frame_id == "r1" for m in msgs)
@@ -396,12 +399,43 @@ def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
     np.testing.assert_allclose(q_ros * np.sign(np.sum(q_ros * q_ref, axis=1))[:, None], q_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose([vec(m.angular_velocity) for m in imus], reading.gyro[valid], rtol=0, atol=1e-9 * np.abs(reading.gyro[valid]).max())
     np.testing.assert_allclose([vec(m.linear_acceleration) for m in imus], reading.accel[valid], rtol=0, atol=1e-9 * np.abs(reading.accel[valid]).max())
-    diag = np.array([[m.angular_velocity_covariance[k] for k in (0, 4, 8)] for m in imus])
-    np.testing.assert_allclose(diag, ref.sigma_omega[valid] ** 2, rtol=1e-8, atol=0)  # streaming vs batch σ: ~1e-9
-    assert all(m.orientation_covariance[0] == -1.0 and not any(m.linear_acceleration_covariance) for m in imus)  # as documented today
+    gyro_cov, accel_cov = posedot.VirtualImu(lever_arm=[0.1, 0, 0]).covariances(ref)
+    for field, want in (("angular_velocity_covariance", gyro_cov), ("linear_acceleration_covariance", accel_cov)):
+        got_cov, want = np.array([np.reshape(getattr(m, field), (3, 3)) for m in imus]), want[valid]
+        known = np.isfinite(want).all(axis=(1, 2))  # σ is not known from the fewest samples (n = 3): sent as unknown, 0
+        assert known.sum() > len(known) - 3 and not got_cov[~known].any()
+        np.testing.assert_allclose(got_cov[known], want[known], rtol=1e-6, atol=1e-6 * np.abs(want[known]).max())  # streaming vs batch σ
+        assert (got_cov[known][:, [0, 1, 2], [0, 1, 2]] > 0).all()
+    assert all(not any(m.orientation_covariance) for m in imus)  # no [ros2] orientation_stddev: unknown
     tokens = sorted(str(r.ok.key_expr) for r in client.liveliness().get("@ros2_lv/0/**") if r.ok)
     assert any("/NN/%/%/posedot" in k for k in tokens)
-    assert any("/MP/%/%/posedot/%posedot%r1%twist/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_" in k for k in tokens)
+    twist_tokens = [k for k in tokens if "/MP/%/%/posedot/%posedot%r1%twist/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_" in k]
+    assert len(twist_tokens) == 1 and twist_tokens[0].endswith("/::,10:,:,:,,")  # QoS as rmw_zenoh writes it
+    assert {att[17:] for _, att, _ in got[twist_key]} == {ros2.gid(twist_tokens[0])}  # the GID is XXH3-128 of the token
+    assert any("/MS/%/%/posedot/%vicon%r1%pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_" in k for k in tokens)
+    sub.undeclare()
+
+
+def test_accel_stamped_is_zero_for_a_constant_world_velocity_under_yaw(lab):
+    from rosbags.typesys import Stores, get_typestore
+
+    from posedot_service import ros2
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    service, client = lab({"ROS2__PUBLISH": "true", "ESTIMATOR__MODES": '["causal"]'})
+    got = []
+    key = ros2.topic_key(0, "/posedot/yaw/accel", ros2.ACCEL_STAMPED)
+    sub = client.declare_subscriber(key, lambda s: got.append(ts.deserialize_cdr(s.payload.to_bytes(), ros2.ACCEL_STAMPED)))
+    settle(client)
+    t = np.arange(200) / 200.0
+    p = np.stack([1.0 * t, 0.0 * t, 0.0 * t], axis=1)  # 1 m/s along world x
+    q = np.stack([np.cos(0.25 * t), 0 * t, 0 * t, np.sin(0.25 * t)], axis=1)  # yaw at 0.5 rad/s
+    client.put("mocap/yaw/pose", msgpack.packb({"t": t.tolist(), "p": p.tolist(), "q": q.tolist()}), encoding=MP)
+    ref = posedot.estimate(t, p, q, window=0.1, mode="causal")
+    wait_for(lambda: len(got) == int(ref.valid.sum()), what="AccelStamped messages")
+    linear = np.array([[m.accel.linear.x, m.accel.linear.y, m.accel.linear.z] for m in got])
+    assert np.abs(linear).max() < 1e-6  # the world acceleration is zero, in any frame
+    assert np.allclose(np.linalg.norm(ref.a[ref.valid], axis=1), 0.5, rtol=1e-3)  # posedot's own a, d/dt of v: −ω × v
     sub.undeclare()
 
 

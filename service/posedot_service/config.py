@@ -15,7 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, NonNegativeFloat, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 from pydantic_settings import EnvSettingsSource
 from pydantic_settings import SettingsError as SourceError
 
@@ -70,6 +70,10 @@ class Ros2Settings(_Section):
     imu_topic: str = "/posedot/{body}/imu"
     node_name: str = "posedot"
     frame_id: str = "{body}"  # header.frame_id of the body-frame messages
+    # "humble": keys and graph tokens carry TypeHashNotSupported, as rmw_zenoh on Humble (0.1.2 on) sends
+    distro: Literal["jazzy", "humble"] = "jazzy"
+    # the mocap's orientation noise, rad (1σ per axis), for Imu.orientation_covariance; unset: all zero (unknown)
+    orientation_stddev: NonNegativeFloat | None = None
 
     @field_validator("pose_topic", "twist_topic", "accel_topic", "imu_topic")
     @classmethod

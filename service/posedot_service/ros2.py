@@ -11,6 +11,9 @@ from __future__ import annotations
 import math
 import struct
 
+import numpy as np
+import xxhash
+
 from posedot.errors import InvalidPose
 
 CDR_LE = b"\x00\x01\x00\x00"
@@ -31,9 +34,9 @@ TYPE_HASH = {
 }
 
 
-def topic_key(domain: int, topic: str, msgtype: str) -> str:
+def topic_key(domain: int, topic: str, msgtype: str, humble: bool = False) -> str:
     """rmw_zenoh's data key: <domain>/<topic without leading slash>/<dds type>/<type hash>."""
-    return f"{domain}/{topic.strip('/')}/{dds_type_name(msgtype)}/{TYPE_HASH[msgtype]}"
+    return f"{domain}/{topic.strip('/')}/{dds_type_name(msgtype)}/{type_hash(msgtype, humble)}"
 
 
 def mangle(name: str) -> str:
@@ -41,17 +44,42 @@ def mangle(name: str) -> str:
     return name.replace("/", "%")
 
 
-def publisher_token(domain: int, zid: str, node_id: int, entity_id: int, node: str, topic: str, msgtype: str, depth: int = 10) -> str:
-    """Liveliness token announcing a publisher to the ROS graph (reliable, volatile, keep last depth)."""
-    qos = f"1:2:1,{depth}:,:,:,,"
+HUMBLE_TYPE_HASH = "TypeHashNotSupported"  # what rmw_zenoh on Humble puts in keys and tokens
+
+
+def type_hash(msgtype: str, humble: bool = False) -> str:
+    return HUMBLE_TYPE_HASH if humble else TYPE_HASH[msgtype]
+
+
+def qos_chunk(depth: int = 10, best_effort: bool = False) -> str:
+    """rmw_zenoh's QoS key chunk (qos_to_keyexpr): each field empty where it is rmw_zenoh's default (reliable,
+    volatile, keep last 42, infinite durations; volatile since Jazzy 0.2.3 and Humble 0.1.2)."""
+    return f"{'2' if best_effort else ''}::,{'' if depth == 42 else depth}:,:,:,,"
+
+
+def entity_token(kind: str, domain: int, zid: str, node_id: int, entity_id: int, node: str, topic: str, msgtype: str,
+                 depth: int = 10, humble: bool = False) -> str:
+    """Liveliness token announcing a publisher ("MP") or subscription ("MS") to the ROS graph (reliable, volatile,
+    keep last depth), in the root namespace and the default enclave."""
     return (
-        f"@ros2_lv/{domain}/{zid}/{node_id}/{entity_id}/MP/%/%/{mangle(node)}/{mangle(topic)}/"
-        f"{dds_type_name(msgtype)}/{TYPE_HASH[msgtype]}/{qos}"
+        f"@ros2_lv/{domain}/{zid}/{node_id}/{entity_id}/{kind}/%/%/{mangle(node)}/{mangle(topic)}/"
+        f"{dds_type_name(msgtype)}/{type_hash(msgtype, humble)}/{qos_chunk(depth)}"
     )
+
+
+def publisher_token(domain: int, zid: str, node_id: int, entity_id: int, node: str, topic: str, msgtype: str,
+                    depth: int = 10, humble: bool = False) -> str:
+    return entity_token("MP", domain, zid, node_id, entity_id, node, topic, msgtype, depth, humble)
 
 
 def node_token(domain: int, zid: str, node_id: int, node: str) -> str:
     return f"@ros2_lv/{domain}/{zid}/{node_id}/{node_id}/NN/%/%/{mangle(node)}"
+
+
+def gid(token: str) -> bytes:
+    """An entity's GID as rmw_zenoh makes it (liveliness_utils.cpp, Entity::Entity): XXH3-128 of its liveliness
+    key, the low 64 bits then the high 64, each little-endian."""
+    return xxhash.xxh3_128_intdigest(token.encode()).to_bytes(16, "little")
 
 
 def attachment(sequence_number: int, source_timestamp_ns: int, gid: bytes) -> bytes:
@@ -114,22 +142,23 @@ def encode_accel_stamped(t_ns: int, frame_id: str, linear, angular) -> bytes:
     return CDR_LE + _header(t_ns, frame_id) + struct.pack("<6d", *linear, *angular)
 
 
-def encode_imu(t_ns: int, frame_id: str, q_wxyz, gyro, accel, gyro_var=None, accel_var=None) -> bytes:
-    """sensor_msgs/Imu; covariances diagonal from the variances given, or unknown (all zero)."""
+def encode_imu(t_ns: int, frame_id: str, q_wxyz, gyro, accel, gyro_cov=None, accel_cov=None, orientation_cov=None) -> bytes:
+    """sensor_msgs/Imu; each covariance a 3x3 matrix (row-major), or unknown (all zero) where None."""
 
-    def cov(var):
-        if var is None:
+    def cov(c):
+        if c is None:
             return [0.0] * 9
-        return [float(var[0]), 0.0, 0.0, 0.0, float(var[1]), 0.0, 0.0, 0.0, float(var[2])]
+        flat = [float(x) for x in np.asarray(c, dtype=float).reshape(9)]
+        return [x if math.isfinite(x) else 0.0 for x in flat]  # a σ not known (n = 3): unknown
 
     clean = [0.0 if not math.isfinite(v) else v for v in (*gyro, *accel)]
     return (
         CDR_LE
         + _header(t_ns, frame_id)
         + struct.pack("<4d", q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0])
-        + struct.pack("<9d", *([-1.0] + [0.0] * 8))  # orientation covariance[0] = -1: orientation not estimated
+        + struct.pack("<9d", *cov(orientation_cov))
         + struct.pack("<3d", *clean[:3])
-        + struct.pack("<9d", *cov(gyro_var))
+        + struct.pack("<9d", *cov(gyro_cov))
         + struct.pack("<3d", *clean[3:])
-        + struct.pack("<9d", *cov(accel_var))
+        + struct.pack("<9d", *cov(accel_cov))
     )

@@ -81,7 +81,7 @@ class Service(Worker):
         self.disk, self.disk_file = open_durable(s, self.counters)
         self.store.sink = self.disk
         threading.Thread(target=self._warm_up, name="posedot-warmup", daemon=True).start()
-        if s.ros2.publish:
+        if s.ros2.publish or s.ros2.enabled:
             self.ros = Ros2Output(s.ros2, z)
         self._running.set()
         supervised = [

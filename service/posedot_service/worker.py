@@ -145,7 +145,7 @@ class Worker:
         allowed = self.group.allowed(mode, slots, est.t, seq)
         if self.outputs.publish(mode, slots, est, seq, allowed):
             self._put_done = time.time()
-        if self.ros is not None and mode == self.settings.estimator.modes[0]:
+        if self.ros is not None and self.settings.ros2.publish and mode == self.settings.estimator.modes[0]:
             ros = est if allowed is None else est.take(np.flatnonzero(allowed))
             self.ros.publish([bodies.by_slot[b] for b in (slots if allowed is None else slots[allowed]).tolist()], ros)
             self._put_done = time.time()

@@ -47,3 +47,39 @@ class VirtualImu:
         f = a + np.cross(omega, v) + np.cross(alpha, r) + np.cross(omega, np.cross(omega, r)) + g_body
         qi = np.broadcast_to(self.orientation, est.q.shape)
         return ImuReading(accel=quat.rotate_inverse(qi, f), gyro=quat.rotate_inverse(qi, omega))
+
+    def covariances(self, est) -> tuple[np.ndarray, np.ndarray]:
+        """(gyro, accel) covariances, (n, 3, 3) each in the IMU frame, of measure()'s readings: first-order
+        propagation of σ_v, σ_ω, σ_a, σ_α through eq. 47, each component taken as independent and the
+        orientation's error left out (it enters only through g_body).
+
+        With f = a + ω×v + α×r + ω×(ω×r) + g_body:
+        ∂f/∂a = I, ∂f/∂v = [ω]×, ∂f/∂α = −[r]×, ∂f/∂ω = −[v]× + (ω·r) I + ω rᵀ − 2 r ωᵀ.
+        """
+        v, omega = est.v, est.omega
+        r = np.broadcast_to(self.lever_arm, v.shape)
+        eye = np.eye(3)
+        d_omega = -_skew(v) + np.einsum("n,ij->nij", np.einsum("ni,ni->n", omega, r), eye) \
+            + np.einsum("ni,nj->nij", omega, r) - 2.0 * np.einsum("ni,nj->nij", r, omega)
+        accel = _diag(est.sigma_a) + _sandwich(_skew(omega), est.sigma_v) + _sandwich(d_omega, est.sigma_omega) \
+            + _sandwich(-_skew(r), est.sigma_alpha)
+        gyro = _diag(est.sigma_omega)
+        to_imu = quat.to_matrix(self.orientation).T  # IMU-frame vectors are R^T times body-frame ones
+        return to_imu @ gyro @ to_imu.T, to_imu @ accel @ to_imu.T
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """[v]×, (n, 3, 3), such that [v]× u = v × u."""
+    s = np.zeros((*v.shape[:-1], 3, 3))
+    s[..., 0, 1], s[..., 0, 2], s[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    s[..., 1, 0], s[..., 2, 0], s[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return s
+
+
+def _diag(sigma: np.ndarray) -> np.ndarray:
+    return np.einsum("ni,ij->nij", sigma**2, np.eye(3))
+
+
+def _sandwich(jac: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """J diag(σ²) Jᵀ per row."""
+    return np.einsum("nij,nj,nkj->nik", jac, sigma**2, jac)
