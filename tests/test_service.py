@@ -439,6 +439,73 @@ def test_accel_stamped_is_zero_for_a_constant_world_velocity_under_yaw(lab):
     sub.undeclare()
 
 
+def _ros_poses(n, seed):
+    t = 1_700_000_000.0 + np.arange(n) / 200.0
+    p, q = noisy(truth(t - t[0]), 3e-4, 0.1, seed=seed)
+    return np.round(t * 1e9).astype(np.int64), p, q
+
+
+def _tf(t_ns, parent, items):
+    from test_ros2_inputs import T, _hdr
+
+    from posedot_service import ros2_inputs
+
+    return T[ros2_inputs.TF_MESSAGE](transforms=[
+        T["geometry_msgs/msg/TransformStamped"](
+            header=_hdr(int(t_ns), parent), child_frame_id=name,
+            transform=T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
+                                                       rotation=T["geometry_msgs/msg/Quaternion"](x=q[1], y=q[2], z=q[3], w=q[0])))
+        for name, p, q in items])
+
+
+def test_every_ros2_input_type_turns_into_estimates_equal_to_the_core(lab):
+    """Odometry per body, tf (one parent only), NamedPoseArray and RigidBodies into the service, on real sessions."""
+    from test_ros2_inputs import T, _cdr, _hdr, _pose
+
+    from posedot_service import ros2, ros2_inputs
+
+    service, client = lab({"ROS2__ENABLED": "true", "ESTIMATOR__MODES": '["causal"]', "ROS2__ODOMETRY_TOPIC": "/{body}/odom",
+                           "ROS2__TF_TOPIC": "/tf", "ROS2__TF_PARENT": "world", "ROS2__NAMED_POSE_ARRAY_TOPIC": "/poses",
+                           "ROS2__RIGID_BODIES_TOPIC": "/rigid_bodies"})
+    out = Collector(client, "posedot/*/state")
+    settle(client)
+    data = {name: _ros_poses(120, seed) for seed, name in enumerate(["od", "tfa", "tfb", "na", "nb", "ra", "rb"])}
+    cdr = zenoh.Encoding.APPLICATION_CDR
+    dds = ros2.dds_type_name
+    for i in range(120):
+        t = data["od"][0][i]
+        odo = T[ros2_inputs.ODOMETRY](header=_hdr(int(t), "odom"), child_frame_id="base_link",
+                                      pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=_pose(data["od"][1][i], data["od"][2][i]), covariance=np.zeros(36)),
+                                      twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](
+                                          linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0), angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)),
+                                          covariance=np.zeros(36)))
+        client.put(f"0/od/odom/{dds(ros2_inputs.ODOMETRY)}/{ros2.TYPE_HASH[ros2_inputs.ODOMETRY]}", _cdr(odo, ros2_inputs.ODOMETRY), encoding=cdr)
+        tf = _tf(t, "world", [(n, data[n][1][i], data[n][2][i]) for n in ("tfa", "tfb")])
+        client.put(f"0/tf/{dds(ros2_inputs.TF_MESSAGE)}/{ros2.TYPE_HASH[ros2_inputs.TF_MESSAGE]}", _cdr(tf, ros2_inputs.TF_MESSAGE), encoding=cdr)
+        for parent, child in (("tfa", "rotor"), ("map", "camera")):  # not children of tf_parent: not bodies
+            client.put(f"0/tf/{dds(ros2_inputs.TF_MESSAGE)}/x", _cdr(_tf(t, parent, [(child, [0.0, 0, 0], [1.0, 0, 0, 0])]), ros2_inputs.TF_MESSAGE), encoding=cdr)
+        named = T[ros2_inputs.NAMED_POSE_ARRAY](header=_hdr(int(t)), poses=[
+            T["motion_capture_tracking_interfaces/msg/NamedPose"](name=n, pose=_pose(data[n][1][i], data[n][2][i])) for n in ("na", "nb")])
+        client.put(f"0/poses/{dds(ros2_inputs.NAMED_POSE_ARRAY)}/TypeHashNotSupported", _cdr(named, ros2_inputs.NAMED_POSE_ARRAY), encoding=cdr)
+        rigid = T[ros2_inputs.RIGID_BODIES](header=_hdr(int(t)), frame_number=i, rigidbodies=[
+            T["mocap4r2_msgs/msg/RigidBody"](rigid_body_name=n, markers=[], pose=_pose(data[n][1][i], data[n][2][i])) for n in ("ra", "rb")])
+        client.put(f"0/rigid_bodies/{dds(ros2_inputs.RIGID_BODIES)}/{ros2.TYPE_HASH[ros2_inputs.RIGID_BODIES]}", _cdr(rigid, ros2_inputs.RIGID_BODIES), encoding=cdr)
+    client.put(f"0/poses/{dds(ros2_inputs.NAMED_POSE_ARRAY)}/x", b"\x00\x01\x00\x00garbage", encoding=cdr)
+    for name, (t, p, q) in data.items():
+        wait_for(lambda name=name: len(out.messages(name)) == 120, what=f"estimates of {name}")
+        msgs = out.messages(name)
+        assert [m["t_ns"] for m in msgs] == t.tolist()
+        ref = posedot.estimate(t, p, q, window=0.1, mode="causal")
+        got = np.array([m["v"] for m in msgs], dtype=float)
+        np.testing.assert_allclose(got[ref.valid], ref.v[ref.valid], rtol=0, atol=1e-9 * np.abs(ref.v[ref.valid]).max())
+    (_, status), = get(client, "posedot/@status")[0]
+    assert "camera" not in status["bodies"] and "rotor" not in status["bodies"]  # of tf_parent's children only
+    assert status["counters"].get("malformed") == 1
+    tokens = [str(r.ok.key_expr) for r in client.liveliness().get("@ros2_lv/0/**") if r.ok]
+    for topic, msgtype in (("%tf", ros2_inputs.TF_MESSAGE), ("%poses", ros2_inputs.NAMED_POSE_ARRAY), ("%od%odom", ros2_inputs.ODOMETRY)):
+        assert any(f"/MS/%/%/posedot/{topic}/{dds(msgtype)}/RIHS01_" in k for k in tokens), topic
+
+
 def _frame_states(session, key="posedot/frame"):
     got, lock = [], threading.Lock()
 

@@ -27,7 +27,7 @@ class Track:
     ns: bool | None = None  # time type, fixed by its first pose
     rejected: dict = field(default_factory=lambda: defaultdict(int))
     ros: dict = field(default_factory=dict)  # ROS 2 message type -> [publisher, token, gid, sequence]
-    ros_subscription: object = None  # the liveliness token of its ROS 2 pose topic's subscription
+    ros_subscriptions: list = field(default_factory=list)  # liveliness tokens of its ROS 2 pose topics' subscriptions
 
 
 @dataclass

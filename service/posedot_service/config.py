@@ -63,6 +63,14 @@ class Ros2Settings(_Section):
     enabled: bool = False
     domain: int = Field(default=0, ge=0, le=232)
     pose_topic: str = "/vicon/{body}/pose"  # {body} is one chunk of the topic name
+    # more inputs, each off unless set: nav_msgs/Odometry per body (its pose), tf2_msgs/TFMessage (a body per
+    # child frame, of tf_parent only if set), and one frame of many bodies per message from
+    # motion_capture_tracking (NamedPoseArray) or mocap4ros2 (RigidBodies)
+    odometry_topic: str | None = None  # e.g. "/{body}/odom"
+    tf_topic: str | None = None  # e.g. "/tf"
+    tf_parent: str | None = None  # e.g. "world": transforms of other parents are not poses of bodies
+    named_pose_array_topic: str | None = None  # e.g. "/poses"
+    rigid_bodies_topic: str | None = None  # e.g. "/rigid_bodies"
     # estimates back as ROS 2 topics (TwistStamped, AccelStamped, and Imu where a virtual IMU is set)
     publish: bool = False
     twist_topic: str = "/posedot/{body}/twist"
@@ -75,12 +83,21 @@ class Ros2Settings(_Section):
     # the mocap's orientation noise, rad (1σ per axis), for Imu.orientation_covariance; unset: all zero (unknown)
     orientation_stddev: NonNegativeFloat | None = None
 
-    @field_validator("pose_topic", "twist_topic", "accel_topic", "imu_topic")
+    @field_validator("pose_topic", "twist_topic", "accel_topic", "imu_topic", "odometry_topic")
     @classmethod
-    def _one_body_chunk(cls, v: str) -> str:
+    def _one_body_chunk(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
         chunks = v.strip("/").split("/")
         if not v.startswith("/") or chunks.count("{body}") != 1 or v.count("{body}") != 1:
             raise ValueError("must be an absolute topic holding {body} once as a whole name chunk (e.g. '/vicon/{body}/pose')")
+        return v
+
+    @field_validator("tf_topic", "named_pose_array_topic", "rigid_bodies_topic")
+    @classmethod
+    def _plain_topic(cls, v: str | None) -> str | None:
+        if v is not None and (not v.startswith("/") or v == "/" or any(c in v for c in "{}*$#?") or "//" in v):
+            raise ValueError("must be an absolute topic name without {body} or wildcards (e.g. '/tf')")
         return v
 
 

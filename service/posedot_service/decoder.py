@@ -17,12 +17,13 @@ from posedot.errors import InvalidPose
 from posedot.recordings.units import NS_PER, POSITION_UNITS
 from posedot.validation import TIME_LIMIT, pose_problems, problem_message, to_wxyz
 
-from . import fastwire, ros2, wire
+from . import fastwire, ros2, ros2_inputs, wire
 from .bodies import Bodies
 from .ingest import Columns
 
 log = logging.getLogger("posedot.service")
-POSE, FRAME, ROS2_POSE = 0, 1, 2  # input kinds
+POSE, FRAME, ROS2_POSE, ROS2_ODOM, ROS2_TF, ROS2_NAMED, ROS2_RIGID = range(7)  # input kinds
+_MANY = (FRAME, ROS2_TF, ROS2_NAMED, ROS2_RIGID)  # kinds whose one sample holds many bodies, named inside it
 _NO_P = [0.0, 0.0, 0.0]  # placeholders of a dropout's pose
 _NO_Q = [1.0, 0.0, 0.0, 0.0]
 
@@ -40,11 +41,18 @@ class Decoder:
         template = settings.input.key
         self._body_chunk = template.split("/").index("{body}")
         self.pose_expr = template.replace("{body}", "*")
-        # rmw_zenoh: <domain>/<topic>/<type>/<type hash>; Humble sends TypeHashNotSupported
+        # rmw_zenoh: <domain>/<topic>/<type>/<type hash>, any hash (Humble sends TypeHashNotSupported)
         r = settings.ros2
-        topic = r.pose_topic.strip("/")
-        self.ros_expr = f"{r.domain}/{topic.replace('{body}', '*')}/{ros2.dds_type_name(ros2.POSE_STAMPED)}/*"
-        self._ros_body_chunk = 1 + topic.split("/").index("{body}")
+        self._ros_topics = {ROS2_POSE: (r.pose_topic, ros2.POSE_STAMPED), ROS2_ODOM: (r.odometry_topic, ros2_inputs.ODOMETRY),
+                            ROS2_TF: (r.tf_topic, ros2_inputs.TF_MESSAGE), ROS2_NAMED: (r.named_pose_array_topic, ros2_inputs.NAMED_POSE_ARRAY),
+                            ROS2_RIGID: (r.rigid_bodies_topic, ros2_inputs.RIGID_BODIES)}
+        self._ros_body_chunk = {kind: 1 + topic.strip("/").split("/").index("{body}")
+                                for kind, (topic, _) in self._ros_topics.items() if topic and "{body}" in topic}
+        self.ros_expr = self._ros_expr(ROS2_POSE)
+
+    def _ros_expr(self, kind: int) -> str:
+        topic, msgtype = self._ros_topics[kind]
+        return f"{self.settings.ros2.domain}/{topic.strip('/').replace('{body}', '*')}/{ros2.dds_type_name(msgtype)}/*"
 
     def inputs(self) -> list:
         """(kind, key expression, encoding or None: the sample's own) of each subscription."""
@@ -53,7 +61,7 @@ class Decoder:
         if s.input.frame_key:
             out.append((FRAME, s.input.frame_key, None))
         if s.ros2.enabled:
-            out.append((ROS2_POSE, self.ros_expr, "application/cdr"))
+            out += [(kind, self._ros_expr(kind), "application/cdr") for kind, (topic, _) in self._ros_topics.items() if topic]
         return out
 
     def decode(self, items: list) -> dict:
@@ -126,7 +134,7 @@ class Decoder:
             cols[ns].move_to(chunks[ns], ns)
 
     def _internal_error(self, kind, key: str, exc: Exception) -> None:
-        track = self.bodies.tracks.get(self._body_of(kind, key)) if kind != FRAME else None
+        track = self.bodies.tracks.get(self._body_of(kind, key)) if kind not in _MANY else None
         if track is not None:  # counted once: on its body if it has one, else in the service's counters
             self.bodies.received[track.slot] += 1
             track.rejected["internal_error"] += 1
@@ -136,7 +144,7 @@ class Decoder:
         log.debug("decoding %s failed", key, exc_info=True)
 
     def _body_of(self, kind, key: str) -> str:
-        return key.split("/")[self._body_chunk if kind == POSE else self._ros_body_chunk]
+        return key.split("/")[self._body_chunk if kind == POSE else self._ros_body_chunk[kind]]
 
     def _new_body_refused(self, name, t, p, q, valid) -> bool:
         """A body is made only by a sample that would be accepted: garbage must not take a slot."""
@@ -170,7 +178,7 @@ class Decoder:
 
     def _generic(self, kind, key, payload, encoding, queued_at, cols) -> None:
         bodies = self.bodies
-        body = self._body_of(kind, key) if kind != FRAME else None
+        body = self._body_of(kind, key) if kind not in _MANY else None
         try:
             entries = self._entries(kind, body, payload, encoding)
         except InvalidPose as exc:
@@ -191,7 +199,7 @@ class Decoder:
             bodies.received[track.slot] += 1
             bodies.note_input_seq([track.slot], [seq])
             bodies.queued_at[track.slot] = queued_at
-            if kind == FRAME:
+            if kind in _MANY:
                 bodies.framed[track.slot] = True
             ns = isinstance(t, int)
             if not bodies.same_time_type(track, ns, t):
@@ -200,9 +208,8 @@ class Decoder:
 
     def _entries(self, kind, body, payload, encoding) -> list:
         """(body, t, p, q wxyz, valid, seq) of a sample, by the generic codecs; InvalidPose names what is wrong."""
-        if kind == ROS2_POSE:  # ROS 2 PoseStamped in CDR: stamp from the header, quaternion made wxyz
-            t, _, p, qv = ros2.decode_pose_stamped(payload)
-            return [(body, t, p, qv, True, -1)]
+        if kind >= ROS2_POSE:  # ROS 2 in CDR: stamps from the headers (int ns), quaternions made wxyz, SI units
+            return self._ros_entries(kind, body, payload)
         obj = wire.loads(payload, encoding)
         if kind == POSE:
             poses = wire.decode_poses(obj)
@@ -216,6 +223,21 @@ class Decoder:
             entries = [(n, t if isinstance(t, int) else t * self._t_scale, p if p is None else np.asarray(p, np.float64) * self._p_scale, qv, v, s)
                        for n, t, p, qv, v, s in entries]
         return entries
+
+    def _ros_entries(self, kind, body, payload) -> list:
+        if kind == ROS2_POSE:
+            t, _, p, qv = ros2.decode_pose_stamped(payload)
+            return [(body, t, p, qv, True, -1)]
+        if kind == ROS2_ODOM:
+            t, _, p, qv = ros2_inputs.decode_odometry(payload)
+            return [(body, t, p, qv, True, -1)]
+        if kind == ROS2_TF:
+            found = ros2_inputs.decode_tf_message(payload, self.settings.ros2.tf_parent)
+        elif kind == ROS2_NAMED:
+            found = ros2_inputs.decode_named_pose_array(payload)
+        else:
+            found = ros2_inputs.decode_rigid_bodies(payload)
+        return [(name, t, p, qv, True, -1) for name, t, p, qv in found]
 
     def _fast_frame(self, fast, queued_at: float, chunks: dict, cols: dict) -> bool:
         """A frame read by fastwire into chunks; False (nothing done) to decode it the generic way."""

@@ -11,8 +11,11 @@ import zenoh
 import posedot
 import posedot.quaternion
 
-from . import ros2
+from . import ros2, ros2_inputs
 from .config import Ros2Settings
+
+_SLOT_ENTITIES = 5  # entity ids per body slot: its publishers (3) and subscriptions (2)
+_NODE_ENTITIES = 1 << 30  # entity ids of the subscriptions that name no body
 
 
 class Ros2Output:
@@ -29,26 +32,39 @@ class Ros2Output:
         r = self.settings
         return self.session.liveliness().declare_token(ros2.node_token(r.domain, self.zid, 0, r.node_name))
 
+    def input_tokens(self) -> list:
+        """Subscription tokens of the input topics that name no body (tf, pose arrays), for the node's life."""
+        r = self.settings
+        fixed = [(r.tf_topic, ros2_inputs.TF_MESSAGE), (r.named_pose_array_topic, ros2_inputs.NAMED_POSE_ARRAY),
+                 (r.rigid_bodies_topic, ros2_inputs.RIGID_BODIES)]
+        return [self._token("MS", _NODE_ENTITIES + k, topic, msgtype) for k, (topic, msgtype) in enumerate(fixed) if r.enabled and topic]
+
     def declare(self, track) -> None:
-        """The body's publishers (with [ros2] publish) and the subscription to its pose topic (with enabled)."""
+        """The body's publishers (with [ros2] publish) and its pose topics' subscriptions (with enabled)."""
         r = self.settings
         z = self.session
-        humble = r.distro == "humble"
         topics = []
         if r.publish:
             topics = [(ros2.TWIST_STAMPED, r.twist_topic), (ros2.ACCEL_STAMPED, r.accel_topic)]
             if track.imu is not None:
                 topics.append((ros2.IMU, r.imu_topic))
+        first = 1 + _SLOT_ENTITIES * track.slot  # a slot's entities: three publishers, two subscriptions
         for k, (msgtype, template) in enumerate(topics):
-            entity = 1 + 4 * track.slot + k  # a slot's entities: up to three publishers and a subscription
             topic = template.replace("{body}", track.name)
-            pub = z.declare_publisher(ros2.topic_key(r.domain, topic, msgtype, humble), encoding=zenoh.Encoding.APPLICATION_CDR)
-            key = ros2.entity_token("MP", r.domain, self.zid, 0, entity, r.node_name, topic, msgtype, humble=humble)
+            pub = z.declare_publisher(ros2.topic_key(r.domain, topic, msgtype, r.distro == "humble"), encoding=zenoh.Encoding.APPLICATION_CDR)
+            key = self._key("MP", first + k, topic, msgtype)
             track.ros[msgtype] = [pub, z.liveliness().declare_token(key), ros2.gid(key), 0]
         if r.enabled:
-            topic = r.pose_topic.replace("{body}", track.name)
-            key = ros2.entity_token("MS", r.domain, self.zid, 0, 4 + 4 * track.slot, r.node_name, topic, ros2.POSE_STAMPED, humble=humble)
-            track.ros_subscription = z.liveliness().declare_token(key)
+            per_body = [(r.pose_topic, ros2.POSE_STAMPED), (r.odometry_topic, ros2_inputs.ODOMETRY)]
+            track.ros_subscriptions = [self._token("MS", first + 3 + k, topic.replace("{body}", track.name), msgtype)
+                                       for k, (topic, msgtype) in enumerate(per_body) if topic]
+
+    def _key(self, kind: str, entity: int, topic: str, msgtype: str) -> str:
+        r = self.settings
+        return ros2.entity_token(kind, r.domain, self.zid, 0, entity, r.node_name, topic, msgtype, humble=r.distro == "humble")
+
+    def _token(self, kind: str, entity: int, topic: str, msgtype: str):
+        return self.session.liveliness().declare_token(self._key(kind, entity, topic, msgtype))
 
     @staticmethod
     def undeclare(track) -> None:
@@ -56,9 +72,9 @@ class Ros2Output:
             token.undeclare()
             pub.undeclare()
         track.ros.clear()
-        if track.ros_subscription is not None:
-            track.ros_subscription.undeclare()
-            track.ros_subscription = None
+        for token in track.ros_subscriptions:
+            token.undeclare()
+        track.ros_subscriptions = []
 
     def publish(self, tracks: list, est: posedot.Estimates) -> None:
         """Each estimate as TwistStamped (v, ω) and AccelStamped (Rᵀ·a_world = a + ω × v, α: the body-frame

@@ -112,7 +112,7 @@ class Service(Worker):
         self._token = z.liveliness().declare_token(f"{self.prefix}/@alive/{s.instance}")
         self.group.declare()
         if self.ros is not None:
-            self._declared.append(self.ros.node_token())
+            self._declared += [self.ros.node_token(), *self.ros.input_tokens()]
         log.info("posedot %s: %s -> %s/<body>/state", s.instance, self.decoder.pose_expr, self.prefix)
 
     def stop(self) -> None:
