@@ -112,3 +112,45 @@ def test_ros1_bag_transform_stamped(tmp_path):
     broken.write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 64)
     proc = run("estimate", broken, "--topic", "/x", "-o", tmp_path / "a.csv", check=False)
     assert proc.returncode == 2 and "not a readable ROS 1 or ROS 2 bag" in proc.stderr
+
+
+@pytest.mark.parametrize("suffix", [".mcap", ".db3"])
+def test_estimates_written_as_a_ros2_bag_and_read_back(tmp_path, suffix):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    t_ns, p, q = _motion()
+    write_ros2(tmp_path / "in", t_ns, p, q)
+    out = tmp_path / f"est{suffix}"
+    proc = run("estimate", tmp_path / "in", "--topic", "/vicon/drone/pose", "--frame", "drone", "--mode", "causal",
+               "--imu-lever-arm", "0.1,0,0", "-o", out)
+    assert "in the bag" in proc.stderr
+    ref = posedot.estimate(t_ns, p, q, mode="causal")
+    valid = np.flatnonzero(ref.valid)
+    imu = posedot.VirtualImu(lever_arm=(0.1, 0, 0))
+    reading, (gyro_cov, accel_cov) = imu.measure(ref), imu.covariances(ref)
+    got: dict = {}
+    with AnyReader([tmp_path / "est"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as bag:
+        assert {c.topic for c in bag.connections} == {f"/posedot/drone/{k}" for k in ("twist", "accel", "odom", "imu")}
+        for conn, stamp, raw in bag.messages():
+            msg = bag.deserialize(raw, conn.msgtype)
+            assert stamp == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec  # the bag's time is the capture time
+            got.setdefault(conn.topic.rsplit("/", 1)[1], []).append((stamp, msg))
+    vec = lambda v: [v.x, v.y, v.z]  # noqa: E731
+    for topic, msgs in got.items():
+        assert [s for s, _ in msgs] == t_ns[valid].tolist(), topic
+    close = lambda got, want: np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * max(1.0, np.abs(want).max()))  # noqa: E731
+    close([vec(m.twist.linear) for _, m in got["twist"]], ref.v[valid])
+    close([vec(m.accel.linear) for _, m in got["accel"]], (ref.a + np.cross(ref.omega, ref.v))[valid])  # Rᵀ·a_world
+    close([vec(m.pose.pose.position) for _, m in got["odom"]], p[valid])
+    close([vec(m.twist.twist.angular) for _, m in got["odom"]], ref.omega[valid])
+    assert all(m.header.frame_id == "world" and m.child_frame_id == "drone" for _, m in got["odom"])
+    close([vec(m.linear_acceleration) for _, m in got["imu"]], reading.accel[valid])
+    known = np.isfinite(accel_cov[valid]).all(axis=(1, 2))
+    for field, want in (("linear_acceleration_covariance", accel_cov), ("angular_velocity_covariance", gyro_cov)):
+        mine = np.array([np.reshape(getattr(m, field), (3, 3)) for _, m in got["imu"]])
+        # σ comes from the residuals, tiny on noise-free poses: the same fit read back differs in the 7th digit
+        np.testing.assert_allclose(mine[known], want[valid][known], rtol=1e-5, atol=1e-5 * np.abs(want[valid][known]).max())
+        assert not mine[~known].any()
+    again = run("estimate", tmp_path / "in", "--topic", "/vicon/drone/pose", "-o", out, check=False)
+    assert again.returncode != 0 and "exists" in again.stderr  # a bag is not overwritten

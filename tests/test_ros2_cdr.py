@@ -76,6 +76,23 @@ def test_imu():
     assert not msg.angular_velocity_covariance.any() and msg.orientation_covariance[0] == 1e-4  # a σ not known: unknown
 
 
+@settings(max_examples=30, deadline=None)
+@given(t_ns=stamps, frame=frames, child=frames, p=st.lists(finite, min_size=3, max_size=3), q=st.lists(finite, min_size=4, max_size=4),
+       tw=st.lists(finite, min_size=6, max_size=6), cov=st.lists(finite, min_size=36, max_size=36))
+def test_odometry(t_ns, frame, child, p, q, tw, cov):
+    ours = ros2.encode_odometry(t_ns, frame, child, p, q, tw[:3], tw[3:], np.reshape(cov, (6, 6)), None)
+    ref = T[ros2.ODOMETRY](
+        header=_hdr(t_ns, frame), child_frame_id=child,
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=q[1], y=q[2], z=q[3], w=q[0])), covariance=np.array(cov)),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](linear=_vec(tw[:3]), angular=_vec(tw[3:])),
+                                                         covariance=np.zeros(36)))
+    assert ours == bytes(TS.serialize_cdr(ref, ros2.ODOMETRY))
+    back = TS.deserialize_cdr(ours, ros2.ODOMETRY)
+    assert back.child_frame_id == child and back.pose.pose.orientation.w == q[0] and back.twist.twist.angular.z == tw[5]
+
+
 def test_gid_is_xxh3_128_of_the_token_low_half_first():
     token = "@ros2_lv/0/1f2e3d4c5b6a79880123456789abcdef/0/10/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/RIHS01_x/::,10:,:,:,,"
     import xxhash

@@ -407,6 +407,19 @@ def test_estimates_published_as_ros2_topics_on_rmw_zenoh_keys(lab):
         np.testing.assert_allclose(got_cov[known], want[known], rtol=1e-6, atol=1e-6 * np.abs(want[known]).max())  # streaming vs batch σ
         assert (got_cov[known][:, [0, 1, 2], [0, 1, 2]] > 0).all()
     assert all(not any(m.orientation_covariance) for m in imus)  # no [ros2] orientation_stddev: unknown
+    odom_key = ros2.topic_key(0, "/posedot/r1/odom", ros2.ODOMETRY)
+    wait_for(lambda: len(got.get(odom_key, [])) == len(valid), what="Odometry messages")
+    odoms = [ts.deserialize_cdr(payload, ros2.ODOMETRY) for payload, _, _ in got[odom_key]]
+    assert all(m.header.frame_id == "world" and m.child_frame_id == "r1" for m in odoms)
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in odoms] == stamps
+    np.testing.assert_array_equal([vec(m.pose.pose.position) for m in odoms], p[valid])  # the pose as measured
+    for values, pick in ((ref.v, lambda m: m.twist.twist.linear), (ref.omega, lambda m: m.twist.twist.angular)):  # child frame
+        np.testing.assert_allclose([vec(pick(m)) for m in odoms], values[valid], rtol=0, atol=1e-9 * np.abs(values[valid]).max())
+    twist_var = np.array([np.reshape(m.twist.covariance, (6, 6)) for m in odoms])
+    want_var = np.concatenate([ref.sigma_v, ref.sigma_omega], axis=1)[valid] ** 2
+    known = np.isfinite(want_var).all(axis=1)
+    np.testing.assert_allclose(np.diagonal(twist_var, axis1=1, axis2=2)[known], want_var[known], rtol=1e-6)
+    assert not np.diagonal(twist_var, axis1=1, axis2=2)[~known].any() and all(not any(m.pose.covariance) for m in odoms)
     tokens = sorted(str(r.ok.key_expr) for r in client.liveliness().get("@ros2_lv/0/**") if r.ok)
     assert any("/NN/%/%/posedot" in k for k in tokens)
     twist_tokens = [k for k in tokens if "/MP/%/%/posedot/%posedot%r1%twist/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_" in k]
@@ -464,7 +477,7 @@ def test_every_ros2_input_type_turns_into_estimates_equal_to_the_core(lab):
 
     from posedot_service import ros2, ros2_inputs
 
-    service, client = lab({"ROS2__ENABLED": "true", "ESTIMATOR__MODES": '["causal"]', "ROS2__ODOMETRY_TOPIC": "/{body}/odom",
+    service, client = lab({"ROS2__ENABLED": "true", "ESTIMATOR__MODES": '["causal"]', "ROS2__ODOMETRY_POSE_TOPIC": "/{body}/odom",
                            "ROS2__TF_TOPIC": "/tf", "ROS2__TF_PARENT": "world", "ROS2__NAMED_POSE_ARRAY_TOPIC": "/poses",
                            "ROS2__RIGID_BODIES_TOPIC": "/rigid_bodies"})
     out = Collector(client, "posedot/*/state")

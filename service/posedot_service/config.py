@@ -66,7 +66,7 @@ class Ros2Settings(_Section):
     # more inputs, each off unless set: nav_msgs/Odometry per body (its pose), tf2_msgs/TFMessage (a body per
     # child frame, of tf_parent only if set), and one frame of many bodies per message from
     # motion_capture_tracking (NamedPoseArray) or mocap4ros2 (RigidBodies)
-    odometry_topic: str | None = None  # e.g. "/{body}/odom"
+    odometry_pose_topic: str | None = None  # e.g. "/{body}/odom"
     tf_topic: str | None = None  # e.g. "/tf"
     tf_parent: str | None = None  # e.g. "world": transforms of other parents are not poses of bodies
     named_pose_array_topic: str | None = None  # e.g. "/poses"
@@ -76,14 +76,17 @@ class Ros2Settings(_Section):
     twist_topic: str = "/posedot/{body}/twist"
     accel_topic: str = "/posedot/{body}/accel"
     imu_topic: str = "/posedot/{body}/imu"
+    odometry_topic: str = "/posedot/{body}/odom"  # nav_msgs/Odometry: what drone stacks take as external vision
+    world_frame: str = "world"  # header.frame_id of Odometry: the mocap's frame
     node_name: str = "posedot"
     frame_id: str = "{body}"  # header.frame_id of the body-frame messages
     # "humble": keys and graph tokens carry TypeHashNotSupported, as rmw_zenoh on Humble (0.1.2 on) sends
     distro: Literal["jazzy", "humble"] = "jazzy"
-    # the mocap's orientation noise, rad (1σ per axis), for Imu.orientation_covariance; unset: all zero (unknown)
+    # the mocap's noise (1σ per axis: m, rad), for the pose covariances of Odometry and Imu; unset: all zero (unknown)
+    position_stddev: NonNegativeFloat | None = None
     orientation_stddev: NonNegativeFloat | None = None
 
-    @field_validator("pose_topic", "twist_topic", "accel_topic", "imu_topic", "odometry_topic")
+    @field_validator("pose_topic", "twist_topic", "accel_topic", "imu_topic", "odometry_topic", "odometry_pose_topic")
     @classmethod
     def _one_body_chunk(cls, v: str | None) -> str | None:
         if v is None:

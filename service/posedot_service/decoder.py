@@ -43,7 +43,7 @@ class Decoder:
         self.pose_expr = template.replace("{body}", "*")
         # rmw_zenoh: <domain>/<topic>/<type>/<type hash>, any hash (Humble sends TypeHashNotSupported)
         r = settings.ros2
-        self._ros_topics = {ROS2_POSE: (r.pose_topic, ros2.POSE_STAMPED), ROS2_ODOM: (r.odometry_topic, ros2_inputs.ODOMETRY),
+        self._ros_topics = {ROS2_POSE: (r.pose_topic, ros2.POSE_STAMPED), ROS2_ODOM: (r.odometry_pose_topic, ros2_inputs.ODOMETRY),
                             ROS2_TF: (r.tf_topic, ros2_inputs.TF_MESSAGE), ROS2_NAMED: (r.named_pose_array_topic, ros2_inputs.NAMED_POSE_ARRAY),
                             ROS2_RIGID: (r.rigid_bodies_topic, ros2_inputs.RIGID_BODIES)}
         self._ros_body_chunk = {kind: 1 + topic.strip("/").split("/").index("{body}")

@@ -23,6 +23,7 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 ACCEL_STAMPED = "geometry_msgs/msg/AccelStamped"
 IMU = "sensor_msgs/msg/Imu"
+ODOMETRY = "nav_msgs/msg/Odometry"
 
 
 #: RIHS01 type hashes (the same from Humble's to Lyrical's definitions; tests check them against rosbags)
@@ -33,7 +34,7 @@ TYPE_HASH = {
     IMU: "RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b",
     # inputs (ros2_inputs); the last two computed from their packages' definitions (ros2_inputs.DEFINITIONS)
     "tf2_msgs/msg/TFMessage": "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087",
-    "nav_msgs/msg/Odometry": "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0",
+    ODOMETRY: "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0",
     "motion_capture_tracking_interfaces/msg/NamedPoseArray": "RIHS01_d4c89ff7e0670d5f83b0322513e1c8dc2c3b279a68495daa026c352f0027e5f2",
     "mocap4r2_msgs/msg/RigidBodies": "RIHS01_1f2d74f2a1706c59639a2349b7be91e9e4d751fad6fc3048c59d8f1f0576ea70",
 }
@@ -104,11 +105,12 @@ def _pad(n: int, align: int) -> int:
     return (-n) % align
 
 
-def _header(t_ns: int, frame_id: str) -> bytes:
+def _header(t_ns: int, frame_id: str, align: int = 8) -> bytes:
+    """std_msgs/Header, padded for what follows it (doubles: 8; a string: 4)."""
     sec, nsec = divmod(int(t_ns), 1_000_000_000)
     name = frame_id.encode() + b"\x00"
     body = struct.pack("<iII", sec, nsec, len(name)) + name
-    return body + b"\x00" * _pad(len(body), 8)  # the doubles that follow align to 8
+    return body + b"\x00" * _pad(len(body), align)
 
 
 def decode_pose_stamped(payload: bytes):
@@ -147,23 +149,37 @@ def encode_accel_stamped(t_ns: int, frame_id: str, linear, angular) -> bytes:
     return CDR_LE + _header(t_ns, frame_id) + struct.pack("<6d", *linear, *angular)
 
 
+def encode_odometry(t_ns: int, frame_id: str, child_frame_id: str, p, q_wxyz, linear, angular, pose_cov=None, twist_cov=None) -> bytes:
+    """nav_msgs/Odometry: the pose in frame_id, the twist in child_frame_id; each covariance 6x6 (row-major:
+    x, y, z, then rotation about x, y, z), or unknown (all zero) where None."""
+    child = child_frame_id.encode() + b"\x00"
+    head = _header(t_ns, frame_id, align=4)  # child_frame_id's length follows
+    body = struct.pack("<I", len(child)) + child
+    body += b"\x00" * _pad(len(head) + len(body), 8)
+    return (CDR_LE + head + body + struct.pack("<7d", *p, q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0]) + struct.pack("<36d", *_cov(pose_cov, 6))
+            + struct.pack("<6d", *_finite(linear), *_finite(angular)) + struct.pack("<36d", *_cov(twist_cov, 6)))
+
+
+def _finite(values) -> list:
+    return [float(v) if math.isfinite(v) else 0.0 for v in values]
+
+
+def _cov(c, n: int) -> list:
+    """A covariance matrix flattened (row-major), a σ not known (NaN, as at n = 3) sent as unknown: 0."""
+    if c is None:
+        return [0.0] * (n * n)
+    return _finite(np.asarray(c, dtype=float).reshape(n * n))
+
+
 def encode_imu(t_ns: int, frame_id: str, q_wxyz, gyro, accel, gyro_cov=None, accel_cov=None, orientation_cov=None) -> bytes:
     """sensor_msgs/Imu; each covariance a 3x3 matrix (row-major), or unknown (all zero) where None."""
-
-    def cov(c):
-        if c is None:
-            return [0.0] * 9
-        flat = [float(x) for x in np.asarray(c, dtype=float).reshape(9)]
-        return [x if math.isfinite(x) else 0.0 for x in flat]  # a σ not known (n = 3): unknown
-
-    clean = [0.0 if not math.isfinite(v) else v for v in (*gyro, *accel)]
     return (
         CDR_LE
         + _header(t_ns, frame_id)
         + struct.pack("<4d", q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0])
-        + struct.pack("<9d", *cov(orientation_cov))
-        + struct.pack("<3d", *clean[:3])
-        + struct.pack("<9d", *cov(gyro_cov))
-        + struct.pack("<3d", *clean[3:])
-        + struct.pack("<9d", *cov(accel_cov))
+        + struct.pack("<9d", *_cov(orientation_cov, 3))
+        + struct.pack("<3d", *_finite(gyro))
+        + struct.pack("<9d", *_cov(gyro_cov, 3))
+        + struct.pack("<3d", *_finite(accel))
+        + struct.pack("<9d", *_cov(accel_cov, 3))
     )

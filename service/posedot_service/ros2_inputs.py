@@ -11,12 +11,11 @@ import struct
 
 from posedot.errors import InvalidPose
 
-from .ros2 import CDR_BE, CDR_LE
+from .ros2 import CDR_BE, CDR_LE, ODOMETRY
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 NAMED_POSE_ARRAY = "motion_capture_tracking_interfaces/msg/NamedPoseArray"
 RIGID_BODIES = "mocap4r2_msgs/msg/RigidBodies"
-ODOMETRY = "nav_msgs/msg/Odometry"
 
 #: the message definitions of the types not in ROS's standard set, for their RIHS01 hashes (tests check them)
 DEFINITIONS = {

@@ -1,4 +1,4 @@
-"""The estimates as ROS 2 topics on rmw_zenoh keys: TwistStamped, AccelStamped and Imu per body; and the node's
+"""The estimates as ROS 2 topics on rmw_zenoh keys: TwistStamped, AccelStamped, Odometry and Imu per body; and the node's
 place in the ROS graph (its node token, a publisher token per topic, a subscription token per body's pose topic)."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import posedot.quaternion
 from . import ros2, ros2_inputs
 from .config import Ros2Settings
 
-_SLOT_ENTITIES = 5  # entity ids per body slot: its publishers (3) and subscriptions (2)
+_SLOT_ENTITIES = 6  # entity ids per body slot: its publishers (4) and subscriptions (2)
 _NODE_ENTITIES = 1 << 30  # entity ids of the subscriptions that name no body
 
 
@@ -25,8 +25,9 @@ class Ros2Output:
         self.settings = settings
         self.session = session
         self.zid = str(session.info.zid())
-        sd = settings.orientation_stddev
-        self._orientation_cov = None if sd is None else np.diag([sd * sd] * 3)  # the mocap's, if known; else unknown
+        sp, sq = settings.position_stddev, settings.orientation_stddev  # the mocap's noise, if known; else unknown
+        self._orientation_cov = None if sq is None else np.diag([sq * sq] * 3)
+        self._pose_cov = None if sp is None or sq is None else np.diag([sp * sp] * 3 + [sq * sq] * 3)
 
     def node_token(self):
         r = self.settings
@@ -45,18 +46,18 @@ class Ros2Output:
         z = self.session
         topics = []
         if r.publish:
-            topics = [(ros2.TWIST_STAMPED, r.twist_topic), (ros2.ACCEL_STAMPED, r.accel_topic)]
+            topics = [(ros2.TWIST_STAMPED, r.twist_topic), (ros2.ACCEL_STAMPED, r.accel_topic), (ros2.ODOMETRY, r.odometry_topic)]
             if track.imu is not None:
                 topics.append((ros2.IMU, r.imu_topic))
-        first = 1 + _SLOT_ENTITIES * track.slot  # a slot's entities: three publishers, two subscriptions
+        first = 1 + _SLOT_ENTITIES * track.slot  # a slot's entities: four publishers, two subscriptions
         for k, (msgtype, template) in enumerate(topics):
             topic = template.replace("{body}", track.name)
             pub = z.declare_publisher(ros2.topic_key(r.domain, topic, msgtype, r.distro == "humble"), encoding=zenoh.Encoding.APPLICATION_CDR)
             key = self._key("MP", first + k, topic, msgtype)
             track.ros[msgtype] = [pub, z.liveliness().declare_token(key), ros2.gid(key), 0]
         if r.enabled:
-            per_body = [(r.pose_topic, ros2.POSE_STAMPED), (r.odometry_topic, ros2_inputs.ODOMETRY)]
-            track.ros_subscriptions = [self._token("MS", first + 3 + k, topic.replace("{body}", track.name), msgtype)
+            per_body = [(r.pose_topic, ros2.POSE_STAMPED), (r.odometry_pose_topic, ros2_inputs.ODOMETRY)]
+            track.ros_subscriptions = [self._token("MS", first + 4 + k, topic.replace("{body}", track.name), msgtype)
                                        for k, (topic, msgtype) in enumerate(per_body) if topic]
 
     def _key(self, kind: str, entity: int, topic: str, msgtype: str) -> str:
@@ -90,6 +91,8 @@ class Ros2Output:
             messages = [
                 (ros2.TWIST_STAMPED, ros2.encode_twist_stamped(t_ns, frame, est.v[i], est.omega[i])),
                 (ros2.ACCEL_STAMPED, ros2.encode_accel_stamped(t_ns, frame, est.a[i] + np.cross(est.omega[i], est.v[i]), est.alpha[i])),
+                (ros2.ODOMETRY, ros2.encode_odometry(t_ns, r.world_frame, frame, est.p[i], est.q[i], est.v[i], est.omega[i], self._pose_cov,
+                                                     np.diag(np.concatenate([est.sigma_v[i], est.sigma_omega[i]]) ** 2))),
             ]
             if ros2.IMU in track.ros:
                 one = est.take(slice(i, i + 1))

@@ -90,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_input_args(p)
     p.add_argument("--topic", help="bags: the PoseStamped, TransformStamped or tf topic, e.g. /vicon/drone/pose")
     p.add_argument("--frame", help="bags, tf topics: the child frame id to take")
-    p.add_argument("-o", "--output", required=True, help="CSV to write, one row per input row; - for standard output")
+    p.add_argument("-o", "--output", required=True, help="CSV to write, one row per input row; - for standard output; "
+                   "OUT.mcap or OUT.db3: a ROS 2 bag in the directory OUT (twist, accel, odom and imu topics)")
     win = p.add_mutually_exclusive_group()
     win.add_argument("--window", type=_positive, help="regression window Δt in seconds (default 0.1)")
     win.add_argument("--window-samples", type=int, metavar="N",

@@ -91,7 +91,7 @@ def cmd_estimate(args) -> int:
     from .batch import Estimates
     from .recordings import write_estimates_csv
 
-    check_output(args.output, (".csv",))
+    check_output(args.output, (".csv", ".mcap", ".db3"))
     imu = None
     if args.imu_lever_arm is not None or args.imu_orientation is not None:
         imu = VirtualImu(lever_arm=args.imu_lever_arm or (0, 0, 0), orientation=args.imu_orientation or (1, 0, 0, 0))
@@ -108,6 +108,8 @@ def cmd_estimate(args) -> int:
         full = Estimates.empty(len(table.t_text), est.window, est.mode, window_samples=est.window_samples)
         for name in ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha", "n", "valid"):
             getattr(full, name)[kept] = getattr(est, name)
+    if args.output != "-" and Path(args.output).suffix.lower() in (".mcap", ".db3"):
+        return _write_bag(args, est, t, imu)
     write_estimates_csv(sys.stdout if args.output == "-" else args.output, table, full, imu.measure(full) if imu else None)
     n = len(table.t_text)
     dropouts = int((~table.present & ~table.skipped).sum())
@@ -118,6 +120,23 @@ def cmd_estimate(args) -> int:
         print(f"  skipped {msg}", file=sys.stderr)
     if len(table.problems) > 5:
         print(f"  ... and {len(table.problems) - 5} more", file=sys.stderr)
+    return 0
+
+
+def _write_bag(args, est, t, imu) -> int:
+    """The estimates as a ROS 2 bag (rosbags), stamped with the poses' capture times."""
+    try:
+        from .recordings.bag_writer import bag_dir, write_estimates_bag
+    except ImportError:
+        raise CommandError("-o: writing a ROS 2 bag needs rosbags: pip install 'posedot[bags]'") from None
+    t_ns = t if t.dtype.kind in "iu" else np.round(t * 1e9).astype(np.int64)
+    body = args.frame or Path(args.input).stem.replace(".", "_") or "body"
+    try:
+        count = write_estimates_bag(args.output, est, t_ns, body, imu=imu)
+    except (FileExistsError, OSError) as exc:
+        raise CommandError(f"-o {args.output}: {exc}") from None
+    print(f"posedot estimate: {len(t)} poses, {int(est.valid.sum())} estimated -> {count} messages on /posedot/{body}/* "
+          f"in the bag {bag_dir(args.output)}/", file=sys.stderr)
     return 0
 
 
