@@ -271,6 +271,37 @@ def test_a_writer_killed_mid_commit_loses_nothing_uncounted(tmp_path, wait):
     disk.close()
 
 
+def test_a_hung_writer_never_holds_the_sender_past_its_watchdog_and_is_replaced(tmp_path, monkeypatch):
+    from collections import Counter
+
+    from posedot_service import disk_process
+
+    monkeypatch.setattr(disk_process, "_STUCK_AFTER", 1.0)
+    disk = DiskHistory(tmp_path / "h.sqlite3", 600.0, 100_000, 1 << 30)
+    assert disk.open()
+    counters = Counter()
+    proxy = DiskProcess(disk, 1 << 30, counters)
+    beats = []
+    proxy._beat = lambda: beats.append(time.monotonic())
+    proxy.submit([("pose", np.zeros(10, np.int64), 1000.0 + np.arange(10) / 100.0, np.ones((10, 8)))], ["a"])
+    proxy._send(proxy.take())  # starts the writer
+    hung = proxy._child
+    os.kill(hung.pid, signal.SIGSTOP)  # as a writer blocked on a dead disk would be
+    try:
+        for k in range(40):  # ~2.6 MB: far more than a pipe holds
+            proxy.submit([("pose", np.zeros(8000, np.int64), 2000.0 + k + np.arange(8000) * 1e-4, np.ones((8000, 8)))], ["a"])
+        start = time.monotonic()
+        proxy._send(proxy.take())
+        took = time.monotonic() - start
+    finally:
+        if hung.poll() is None:
+            os.kill(hung.pid, signal.SIGCONT)
+    assert 1.0 <= took < 5.0 and len(beats) >= 4  # it gave up after _STUCK_AFTER, beating all the while
+    assert counters["history_disk_errors"] == 1 and counters["history_disk_dropped_rows"] >= 40 * 8000
+    assert hung.poll() is not None and proxy._child is None  # killed; the next send starts another
+    disk.close()
+
+
 def test_a_body_whose_clock_went_back_keeps_only_its_newest_timeline(tmp_path):
     disk = DiskHistory(tmp_path / "h.sqlite3", 600.0, 100_000, 1 << 30)
     disk.open()

@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import re
+import select
 import subprocess
 import sys
 import threading
@@ -26,6 +27,7 @@ from .store import EST_WIDTH, POSE_WIDTH
 log = logging.getLogger("posedot.service")
 SEND_EVERY = 0.1  # seconds between sends: with the writer's commit interval, what a SIGKILL can cost at most
 _RESTART_AFTER = 5.0  # seconds before a writer that died is started again
+_STUCK_AFTER = 30.0  # seconds a writer may take nothing from the pipe before it counts as dead (a hung disk)
 
 
 def open_durable(settings, counters):
@@ -54,10 +56,12 @@ class DiskProcess(Pending):
         self._reports: threading.Thread | None = None  # reads the running writer's reports
         self._sent_rows = self._written_rows = 0  # rows sent to the running writer, and reported written by it
         self._not_before = 0.0  # a writer that died is started again from then on
+        self._beat = lambda: None  # the watchdog's, while a send waits for the pipe
 
     def run(self, running: threading.Event, beat) -> None:
         """Sends what is pending every SEND_EVERY until running is cleared, then once more. While a writer that died
         waits to be started again, the folds wait too (bounded by max_pending)."""
+        self._beat = beat
         while True:
             beat()
             stopping = not running.is_set()
@@ -92,16 +96,40 @@ class DiskProcess(Pending):
             return
         sent = 0
         try:
-            fd = self._writer().stdin.fileno()
+            child = self._writer()
             for item in items:
-                _write_all(fd, encode(item))
+                self._write_all(child, encode(item))
                 sent += 1
                 self._sent_rows += fold_rows([item])
-        except (OSError, ValueError) as exc:  # a writer that died or could not start
+        except (OSError, ValueError) as exc:  # a writer that died, hung or could not start
             self.counters["history_disk_errors"] += 1
             self.counters["history_disk_dropped_rows"] += fold_rows(items[sent:])
             log.warning("history not written to disk: %s: %s", type(exc).__name__, exc)
             self._stop_writer()
+
+    def _write_all(self, child: subprocess.Popen, buffers: list) -> None:
+        """All of buffers into the writer's pipe (the GIL released while the kernel copies). While the pipe is full
+        it beats the watchdog; a writer that exits, or takes nothing for _STUCK_AFTER seconds, raises OSError."""
+        fd = child.stdin.fileno()
+        views = [memoryview(b).cast("B") for b in buffers]
+        progress = time.monotonic()
+        while views:
+            try:
+                n = os.writev(fd, views)
+            except BlockingIOError:
+                select.select([], [fd], [], 0.2)
+                self._beat()
+                if child.poll() is not None:
+                    raise BrokenPipeError(f"the history writer exited ({child.returncode})") from None
+                if time.monotonic() - progress > _STUCK_AFTER:
+                    raise TimeoutError(f"the history writer took nothing for {_STUCK_AFTER:g} s") from None
+                continue
+            progress = time.monotonic()
+            while views and n >= len(views[0]):
+                n -= len(views[0])
+                views.pop(0)
+            if views and n:
+                views[0] = views[0][n:]
 
     def _writer_alive(self) -> bool:
         return self._child is not None and self._child.poll() is None
@@ -120,6 +148,7 @@ class DiskProcess(Pending):
             [sys.executable, "-m", "posedot_service.disk_child", str(d.path), repr(d.duration), str(d.max_samples), str(d.max_bytes)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(d.lock_fd(),), env={**os.environ, "PYTHONPATH": _path()},
         )
+        os.set_blocking(child.stdin.fileno(), False)  # a full pipe must not hold this thread past its watchdog
         self._child, self._sent_rows, self._written_rows = child, 0, 0
         self._reports = threading.Thread(target=self._read_reports, args=(child,), name="posedot-disk-reports", daemon=True)
         self._reports.start()
@@ -161,18 +190,6 @@ def _path() -> str:
     """This package's directory and the caller's path, for the writer process (run from a source tree too)."""
     here = str(Path(__file__).resolve().parent.parent)
     return os.pathsep.join([here, *(p for p in sys.path if p)])
-
-
-def _write_all(fd: int, buffers: list) -> None:
-    """All of buffers written (os.writev may write part of them); the GIL is released while the kernel copies."""
-    views = [memoryview(b).cast("B") for b in buffers]
-    while views:
-        n = os.writev(fd, views)
-        while views and n >= len(views[0]):
-            n -= len(views[0])
-            views.pop(0)
-        if views and n:
-            views[0] = views[0][n:]
 
 
 def restore(disk: DiskHistory, bodies, store, lock, counters, modes) -> None:
