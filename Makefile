@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 BROAD  ?= ../shared/data/broad
 
-.PHONY: install run offline test bench stream-hour mutate ros2-real clean
+.PHONY: install run offline test bench stream-hour mutate ros2-real ros2-sdk clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -98,5 +98,18 @@ $(ROS2_VENV)/.tf2_msgs: $(ROS2_VENV)/.installed $(addprefix tests/ros2_real/tf2_
 ros2-real: $(ROS2_VENV)/.tf2_msgs
 	$(ROS2_ENV) $(ROS2_BIN)/python -m pytest tests/test_ros2_real.py
 
+# posedot serve against an rmw_zenoh implementation it shares no code with: zenoh-ros2-sdk (Python, PyPI), its
+# publishers, subscribers and graph discovery, with the message definitions written from rosbags (nothing downloads)
+SDK_VENV ?= .venv-sdk
+
+$(SDK_VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(SDK_VENV)
+	$(SDK_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(SDK_VENV)/bin/python -m pip install --quiet 'zenoh-ros2-sdk==0.1.8' -e '.[test]'
+	touch $@
+
+ros2-sdk: $(SDK_VENV)/.installed
+	$(SDK_VENV)/bin/python -m pytest tests/test_ros2_sdk.py
+
 clean:
-	rm -rf $(VENV) $(ROS2_VENV) out .pytest_cache
+	rm -rf $(VENV) $(ROS2_VENV) $(SDK_VENV) out .pytest_cache
