@@ -236,7 +236,21 @@ def test_imu(t, frame, q, gyro, accel, gyro_cov, accel_cov, orientation_cov):
     assert_equal_but_padding(ours, serialize_message(ref), ros2.IMU)
 
 
-# --- what posedot reads (it writes none of these): rclpy's serialization, decoded by posedot
+@settings(max_examples=200, deadline=None)
+@given(t=stamps, frame=frames, child=frames, p=vec(3), q=vec(4), twist=vec(6), pose_cov=st.none() | vec(36), twist_cov=st.none() | vec(36))
+def test_odometry_written(t, frame, child, p, q, twist, pose_cov, twist_cov):
+    as_matrix = lambda c: None if c is None else np.reshape(c, (6, 6))  # noqa: E731 - row-major, as posedot passes them
+    ours = ros2.encode_odometry(t, frame, child, p, q, twist[:3], twist[3:], as_matrix(pose_cov), as_matrix(twist_cov))
+    cov = lambda c: [0.0] * 36 if c is None else c  # noqa: E731 - unknown: all zero
+    msg = deserialize_message(ours, Odometry)
+    assert stamp_ns(msg.header) == t and (msg.header.frame_id, msg.child_frame_id) == (frame, child)
+    assert bits(xyz(msg.pose.pose.position) + wxyz(msg.pose.pose.orientation)) == bits(p + q)
+    assert bits(xyz(msg.twist.twist.linear) + xyz(msg.twist.twist.angular)) == bits(twist)
+    assert bits(msg.pose.covariance) == bits(cov(pose_cov)) and bits(msg.twist.covariance) == bits(cov(twist_cov))
+    assert_equal_but_padding(ours, serialize_message(odometry(t, frame, child, p, q, cov(pose_cov), twist, cov(twist_cov))), ros2.ODOMETRY)
+
+
+# --- what posedot reads: rclpy's serialization, decoded by posedot
 
 transforms = st.lists(st.tuples(stamps, frames, frames, vec(3), vec(4)), max_size=5)
 

@@ -46,7 +46,9 @@ N = 200
 RATE = 100.0  # Hz: 0.01 s a pose, ~10 in the service's default 0.1 s window
 T0_NS = 1_700_000_000_123_456_789  # Unix-epoch stamps, not whole seconds: sec and nanosec both carry
 POSE, TWIST, ACCEL, ODOM = "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/AccelStamped", "nav_msgs/msg/Odometry"
-TOPICS = {TWIST: f"/posedot/{BODY}/twist", ACCEL: f"/posedot/{BODY}/accel", ODOM: f"/posedot/{BODY}/odom"}
+IMU = "sensor_msgs/msg/Imu"
+LEVER_ARM = (0.1, -0.05, 0.02)  # the body's virtual IMU ([imu.sdk1])
+TOPICS = {TWIST: f"/posedot/{BODY}/twist", ACCEL: f"/posedot/{BODY}/accel", ODOM: f"/posedot/{BODY}/odom", IMU: f"/posedot/{BODY}/imu"}
 POSE_TOPIC = f"/vicon/{BODY}/pose"
 
 
@@ -112,12 +114,12 @@ def exchange(tmp_path_factory):
     attachments out, the SDK's view of the graph while all are live; then SIGTERM. Returns what was seen."""
     tmp = tmp_path_factory.mktemp("ros2_sdk")
     msgdir = tmp / "msg"
-    write_definitions(msgdir, [POSE, TWIST, ACCEL, ODOM])
+    write_definitions(msgdir, [POSE, TWIST, ACCEL, ODOM, IMU])
     git_lookups = []
     port = free_port()
     log = open(tmp / "serve.log", "w+")
     env = {**os.environ, "POSEDOT_ROS2__ENABLED": "true", "POSEDOT_ROS2__PUBLISH": "true",
-           "POSEDOT_ESTIMATOR__MODES": '["causal"]', "POSEDOT_HISTORY__DIR": ""}
+           "POSEDOT_ESTIMATOR__MODES": '["causal"]', "POSEDOT_HISTORY__DIR": "", f"POSEDOT_IMU__{BODY}__LEVER_ARM": json.dumps(LEVER_ARM)}
     proc = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(port)], env=env, stderr=log, text=True)
     client = zenoh.open(config(connect=endpoint(port)))
     sdk_objects, session_mgr = [], None
@@ -255,6 +257,18 @@ def test_sdk_poses_in_twist_accel_odometry_out_equal_estimate(exchange):
     sigma2 = np.nan_to_num(np.concatenate([streamed.sigma_v[rows], streamed.sigma_omega[rows]], axis=1) ** 2)  # n = 3: unknown, 0
     _close([np.asarray(m.twist.covariance).reshape(6, 6) for m in odoms], [np.diag(s) for s in sigma2], "Odometry twist covariance")
     assert all(not np.any(m.pose.covariance) for m in odoms)  # position_stddev unset: unknown
+
+    imus, rows = _by_stamp(seen, IMU)
+    imu = posedot.VirtualImu(lever_arm=LEVER_ARM)
+    reading = imu.measure(ref)
+    assert {m.header.frame_id for m in imus} == {f"{BODY}_imu"}
+    _close([_vec(m.linear_acceleration) for m in imus], reading.accel[rows], "Imu.linear_acceleration vs eq. 47")
+    _close([_vec(m.angular_velocity) for m in imus], reading.gyro[rows], "Imu.angular_velocity vs omega")
+    _, accel_cov = imu.covariances(streamed)
+    known = np.isfinite(accel_cov[rows]).all(axis=(1, 2))
+    got_cov = np.array([np.asarray(m.linear_acceleration_covariance).reshape(3, 3) for m in imus])
+    _close(got_cov[known], accel_cov[rows][known], "Imu.linear_acceleration_covariance vs σ through eq. 47")
+    assert not got_cov[~known].any() and all(not np.any(m.orientation_covariance) for m in imus)
 
     assert seen["status"], "posedot serve not healthy after the exchange"
     body = seen["status"]["bodies"][BODY]  # posedot's own count of what came in
