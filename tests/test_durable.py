@@ -28,9 +28,9 @@ from zenoh_helpers import config, endpoint, free_port, get, settle, wait_for
 MP = zenoh.Encoding("application/msgpack")
 
 
-def _serve(tmp_path, port, instance="durable"):
+def _serve(tmp_path, port, instance="durable", modes='["causal"]', window="0.1"):
     env = {**os.environ, "POSEDOT_INSTANCE": instance, "POSEDOT_HISTORY__DIR": str(tmp_path / "history"),
-           "POSEDOT_ESTIMATOR__MODES": '["causal"]', "POSEDOT_OUTPUT__CONGESTION_CONTROL": "block"}
+           "POSEDOT_ESTIMATOR__MODES": modes, "POSEDOT_ESTIMATOR__WINDOW": window, "POSEDOT_OUTPUT__CONGESTION_CONTROL": "block"}
     return subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(port)], env=env,
                             stderr=subprocess.PIPE, text=True)
 
@@ -62,9 +62,9 @@ def _stop(proc, sig):
 def served(tmp_path):
     procs, clients = [], []
 
-    def start():
+    def start(**kw):
         port = free_port()
-        proc = _serve(tmp_path, port)
+        proc = _serve(tmp_path, port, **kw)
         client = zenoh.open(config(connect=endpoint(port)))
         procs.append(proc)
         clients.append(client)
@@ -111,6 +111,62 @@ def _writer_pid(proc) -> int:
     return wait_for(find, what="the history writer process")
 
 
+def _states(client, body, mode):
+    ok, err = get(client, f"posedot/{body}/state?_time=[..];limit=10000;mode={mode}")
+    assert not err, err
+    return [m for _, m in ok]
+
+
+def _same_states(before, after, what):
+    """The states read back equal those published: every field to 1e-9 of its largest, t, seq and valid exactly."""
+    assert [(m["t"], m["seq"], m["valid"], m["n"]) for m in after] == [(m["t"], m["seq"], m["valid"], m["n"]) for m in before], what
+    for key in ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha", "p", "q"):
+        x = np.array([m[key] for m in before], dtype=float)
+        y = np.array([m[key] for m in after], dtype=float)
+        assert np.array_equal(np.isnan(x), np.isnan(y)), (what, key)
+        scale = max(np.nanmax(np.abs(x)), 1e-300)
+        assert np.nanmax(np.abs(x - y)) <= 1e-9 * scale, (what, key, np.nanmax(np.abs(x - y)) / scale)
+
+
+def test_states_read_back_equal_those_published_across_restarts_gaps_and_dropouts_in_both_modes(served):
+    """Only the poses and each state's time and seq are on disk: the states are re-estimated at start, segment by
+    segment (each start of the service is one), and must come back as they were published."""
+    modes = '["causal", "centered"]'
+    proc, client = served(modes=modes)
+    t = 1_700_000_000.0 + np.arange(900) / 200.0
+    t[600:] += 0.5  # a gap longer than the window: the stream splits
+    _send(client, "g", t[:300])
+    client.put("mocap/g/pose", msgpack.packb({"t": float(t[300]) - 0.001, "p": None, "q": None}), encoding=MP)  # a dropout
+    wait_for(lambda: len(_states(client, "g", "causal")) == 300, what="the first run's states")
+    _stop(proc, signal.SIGTERM)  # the centred states still pending are flushed: published, and stored
+    proc, client = served(modes=modes)
+    _send(client, "g", t[300:700])  # the second run: its engine starts fresh at t[300]
+    wait_for(lambda: len(_states(client, "g", "causal")) == 700, what="the second run's states")
+    before = {m: _states(client, "g", m) for m in ("causal", "centered")}
+    proc.kill()  # SIGKILL: the centred states pending at the kill were never published
+    proc.wait()
+    proc, client = served(modes=modes)
+    for mode in ("causal", "centered"):
+        after = _states(client, "g", mode)
+        _same_states(before[mode], after, mode)
+    assert _status(client)["counters"].get("history_not_restored", 0) == 0
+
+
+def test_states_stored_under_other_estimator_settings_are_not_passed_off_as_these(served):
+    proc, client = served()
+    t = 1_700_000_000.0 + np.arange(200) / 200.0
+    _send(client, "s", t)
+    wait_for(lambda: len(_times(client, "s", "state")) == 200, what="the states")
+    _stop(proc, signal.SIGTERM)
+    proc, client = served(window="0.05")
+    assert _times(client, "s", "pose") == t.tolist() and _times(client, "s", "state") == []
+    status = _status(client)
+    assert "estimator settings changed" in status["history"]["problem"] and status["counters"]["history_states_not_restored"] == 200
+    _stop(proc, signal.SIGTERM)
+    proc, client = served(window="0.05")  # and they stay gone: not re-estimated under the new settings next time
+    assert _times(client, "s", "state") == [] and _status(client)["history"]["problem"] is None
+
+
 @pytest.mark.parametrize("writer_too", [False, True], ids=["service", "service-and-writer"])
 def test_after_a_sigkill_everything_older_than_a_second_before_the_kill_is_answered(served, writer_too):
     proc, client = served()
@@ -135,21 +191,27 @@ def test_after_a_sigkill_everything_older_than_a_second_before_the_kill_is_answe
     assert all(s in states for s in old)
 
 
-def test_a_writer_that_dies_is_started_again_and_the_folds_wait_for_it(served):
+def test_a_writer_that_dies_is_started_again_and_what_it_lost_is_counted(served):
     proc, client = served()
     t = 1_700_000_000.0 + np.arange(600) / 200.0
     _send(client, "w", t[:200])
-    wait_for(lambda: _status(client)["history"]["written_rows"] == 400, what="200 poses and states committed")
+    wait_for(lambda: _status(client)["history"]["written_rows"] == 401, what="200 poses, their states and a start marker committed")
     first = _writer_pid(proc)
     os.kill(first, signal.SIGKILL)
-    _send(client, "w", t[200:])  # while the writer is down: they wait for the next one
-    wait_for(lambda: len(_times(client, "w", "state")) == 600, what="the states")
-    status = wait_for(lambda: (s := _status(client)) and s["counters"].get("history_disk_errors") and s, what="the death counted")
-    assert status["counters"].get("history_disk_dropped_rows", 0) == 0  # it had committed all it was sent
-    second = wait_for(lambda: (p := _writer_pid(proc)) != first and p, timeout=15, what="a new writer")
+    _send(client, "w", t[200:400])  # while it dies: into its pipe (lost, counted) or waiting for the next one
+    wait_for(lambda: len(_times(client, "w", "state")) == 400, what="the states")  # memory holds them all
+    wait_for(lambda: _status(client)["counters"].get("history_disk_errors"), what="the death counted")
+    _send(client, "w", t[400:])  # to a new writer (started at most 5 s after the last)
+    wait_for(lambda: _status(client)["history"]["written_rows"] >= 801, timeout=20, what="the last poses and states committed")
+    second = _writer_pid(proc)
+    assert second != first
+    dropped = _status(client)["counters"].get("history_disk_dropped_rows", 0)
     _stop(proc, signal.SIGTERM)
     proc, client = served()
-    assert _times(client, "w", "pose") == t.tolist() and _times(client, "w", "state") == t.tolist(), second
+    kept = set(_times(client, "w", "pose"))
+    assert set(t[:200]) <= kept and set(t[400:]) <= kept, second  # before the death, and after the restart
+    assert 2 * sum(x not in kept for x in t[200:400]) <= dropped  # what the dying writer lost, counted (with its states)
+    assert set(_times(client, "w", "state")) <= set(t.tolist())
 
 
 def test_a_truncated_store_starts_with_what_is_readable_and_says_so(served, tmp_path):

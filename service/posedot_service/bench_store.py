@@ -1,7 +1,7 @@
 """`posedot bench store`: the durable history's write path alone, against the alternatives considered.
 
-Each commit holds 0.25 s of poses of every body, with their estimates (one mode),
-as the service's disk writer writes them. Compared, on the same rows:
+Each commit holds 0.25 s of poses of every body, with their states (one mode: each
+state's time and seq, restore.py re-estimates the rest), as the service's disk writer writes them. Compared, on the same rows:
 - posedot's SQLite store: a row per body, kind and commit, arrays as blobs (disk.DiskHistory);
 - SQLite with a row per pose, the schema one would write first;
 - an append-only binary file per kind, written and flushed, with no index, no
@@ -20,14 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from .disk import DiskHistory
-from .store import EST_WIDTH, POSE_WIDTH
+from .store import POSE_WIDTH
 
 
 def _commits(bodies: int, rate: float, seconds: float):
     """[(kind, body, keys, rows)] per 0.25 s commit."""
     per = int(rate * 0.25)
     rng = np.random.default_rng(0)
-    pose_rows, est_rows = rng.standard_normal((per, POSE_WIDTH)), rng.standard_normal((per, EST_WIDTH))
+    pose_rows, est_rows = rng.standard_normal((per, POSE_WIDTH)), np.arange(per, dtype=np.float64)[:, None]  # seq
     out = []
     for c in range(int(seconds / 0.25)):
         keys = 1_700_000_000.0 + c * 0.25 + np.arange(per) / rate

@@ -204,6 +204,20 @@ class DiskHistory:
             self.db.executemany(f"INSERT INTO chunks ({_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", records)
         return size
 
+    def meta(self, key: str) -> str | None:
+        row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        return None if row is None else row[0]
+
+    def set_meta(self, key: str, value: str) -> None:
+        self.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
+
+    def forget_kinds(self, keep: tuple) -> int:
+        """Deletes the chunks of every kind but keep's; returns the rows they held."""
+        marks = ", ".join("?" * len(keep))
+        n = self.db.execute(f"SELECT COALESCE(SUM(n), 0) FROM chunks WHERE kind NOT IN ({marks})", keep).fetchone()[0]
+        self.db.execute(f"DELETE FROM chunks WHERE kind NOT IN ({marks})", keep)
+        return int(n)
+
     def forget(self, body: str, kind: str | None = None) -> None:
         """Deletes a body's chunks (of one kind, or all)."""
         if kind is None:

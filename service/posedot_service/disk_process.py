@@ -22,11 +22,11 @@ from pathlib import Path
 from .disk import DiskHistory
 from .disk_child import COUNTED, encode
 from .disk_writer import Pending, fold_rows
-from .store import EST_WIDTH, POSE_WIDTH
 
 log = logging.getLogger("posedot.service")
 SEND_EVERY = 0.1  # seconds between sends: with the writer's commit interval, what a SIGKILL can cost at most
 _RESTART_AFTER = 5.0  # seconds before a writer that died is started again
+_SUMMED = ("written_bytes", "written_rows", "commits")
 _STUCK_AFTER = 30.0  # seconds a writer may take nothing from the pipe before it counts as dead (a hung disk)
 
 
@@ -67,6 +67,7 @@ class DiskProcess(Pending):
             stopping = not running.is_set()
             if not stopping:
                 time.sleep(SEND_EVERY)
+            self._reap()  # a writer that died is counted now, not at the next fold
             if stopping or self._writer_alive() or time.monotonic() >= self._not_before:
                 self._send(self.take())
             if stopping:
@@ -136,12 +137,9 @@ class DiskProcess(Pending):
 
     def _writer(self) -> subprocess.Popen:
         """The writer process, started (again) if need be."""
-        if self._writer_alive():
-            return self._child
+        self._reap()
         if self._child is not None:
-            log.warning("the history writer died (exit %s); starting another", self._child.returncode)
-            self.counters["history_disk_errors"] += 1
-            self._stop_writer()
+            return self._child
         d = self.disk
         self._not_before = time.monotonic() + _RESTART_AFTER  # one that dies at once is not started in a loop
         child = subprocess.Popen(
@@ -153,6 +151,13 @@ class DiskProcess(Pending):
         self._reports = threading.Thread(target=self._read_reports, args=(child,), name="posedot-disk-reports", daemon=True)
         self._reports.start()
         return child
+
+    def _reap(self) -> None:
+        """A writer that died: counted, and what it had not reported written counted as lost."""
+        if self._child is not None and self._child.poll() is not None:
+            log.warning("the history writer died (exit %s); another is started for the next folds", self._child.returncode)
+            self.counters["history_disk_errors"] += 1
+            self._stop_writer()
 
     def _stop_writer(self) -> None:
         """A writer that died (or failed us) reaped; the rows sent to it and not reported written counted as lost
@@ -176,7 +181,11 @@ class DiskProcess(Pending):
                 report = json.loads(line)
             except ValueError:
                 continue
-            self.stats.update({k: report[k] for k in self.stats if k in report})
+            for key in self.stats:  # sums over the writers this service ran, the sizes as last reported
+                if key in _SUMMED:
+                    self.stats[key] += report.get(key, 0) - last.get(key, 0)
+                elif key in report:
+                    self.stats[key] = report[key]
             self._written_rows = report.get("written_rows", 0)
             for key in COUNTED:
                 self.counters[key] += report.get(key, 0) - last.get(key, 0)
@@ -190,24 +199,3 @@ def _path() -> str:
     """This package's directory and the caller's path, for the writer process (run from a source tree too)."""
     here = str(Path(__file__).resolve().parent.parent)
     return os.pathsep.join([here, *(p for p in sys.path if p)])
-
-
-def restore(disk: DiskHistory, bodies, store, lock, counters, modes) -> None:
-    """Each stored body's history back into memory, and its seq continued; before the worker takes any input."""
-    widths = {"pose": POSE_WIDTH}
-    for kind, body, ns, keys, rows in disk.load():
-        if rows.shape[1] != widths.get(kind, EST_WIDTH):
-            counters["history_not_restored"] += 1
-            continue
-        with lock:
-            track = bodies.track(body, count=False)
-            if track is None or (track.ns is not None and track.ns != ns):
-                counters["history_not_restored"] += 1
-                continue
-            bodies.set_time_type(track, ns)
-            with store.lock:
-                store.restore(kind, track.slot, keys, rows)
-            if kind in modes:
-                bodies.continue_sequence(kind, track.slot, int(rows[-1, EST_WIDTH - 1]) + 1)
-        counters["history_restored_rows"] += len(keys)
-    counters["history_skipped_chunks"] += disk.skipped

@@ -20,13 +20,14 @@ from . import advanced
 from .bodies import Bodies, Track
 from .config import Settings
 from .decoder import Decoder
-from .disk_process import open_durable, restore
+from .disk_process import open_durable
 from .engine import Engines
 from .group import Group
 from .ingest import InputQueue
 from .logs import RateLimitedLog
 from .outputs import StateOutputs
 from .queries import Queries
+from .restore import restore
 from .ros2_output import Ros2Output
 from .status import status_reply
 from .store import Store
@@ -164,7 +165,7 @@ class Service(Worker):
             log.exception("group members not asked for")
         try:
             if self.disk is not None:  # the history read back before the worker takes input: its times come first
-                restore(self.disk_file, self.bodies, self.store, self.lock, self.counters, self.settings.estimator.modes)
+                restore(self.disk_file, self.bodies, self.store, self.lock, self.counters, self.settings.estimator)
         except Exception:  # noqa: BLE001 - what could not be read back is lost, the service goes on
             self.counters["history_restore_errors"] += 1
             log.exception("history not fully read back from disk")

@@ -19,6 +19,19 @@ EST_WIDTH = N_OUT + 1 + 7 + 1  # solved row, n, p, q, seq
 POSE_WIDTH = 8  # p, q, present
 
 
+def estimate_table(est: posedot.Estimates, seq) -> np.ndarray:
+    """The history's rows of estimates: the solved outputs, valid, n, p, q and seq (exact as a float below 2^53)."""
+    table = np.empty((len(est), EST_WIDTH))
+    for j, name in enumerate(OUTPUTS):
+        table[:, 3 * j : 3 * j + 3] = getattr(est, name)
+    table[:, OUT_VALID] = est.valid
+    table[:, N_OUT] = est.n
+    table[:, N_OUT + 1 : N_OUT + 4] = est.p
+    table[:, N_OUT + 4 : N_OUT + 8] = est.q
+    table[:, N_OUT + 8] = seq
+    return table
+
+
 class Store:
     """Chunks from the worker (under the service's lock) and the bounded histories (under `lock`).
 
@@ -35,20 +48,14 @@ class Store:
         self._est_chunks: dict = {}  # mode -> estimates not yet folded
         self.poses: dict = {}  # ns -> Histories of every body's raw poses (and dropouts)
         self.estimates: dict = {}  # (mode, ns) -> Histories of every body's estimates
+        self._started: set = set()  # slots whose first pose since the start was marked for the disk
 
     # -- the worker's side (under the service's lock) ---------------------------------
     def add_poses(self, slots, t, rows) -> None:
         self._pose_chunks.append((slots, t, rows))
 
     def add_estimates(self, mode: str, slots, est: posedot.Estimates, seq) -> None:
-        table = np.empty((len(est), EST_WIDTH))  # built here, a little per cycle, so folds stay short
-        for j, name in enumerate(OUTPUTS):
-            table[:, 3 * j : 3 * j + 3] = getattr(est, name)
-        table[:, OUT_VALID] = est.valid
-        table[:, N_OUT] = est.n
-        table[:, N_OUT + 1 : N_OUT + 4] = est.p
-        table[:, N_OUT + 4 : N_OUT + 8] = est.q
-        table[:, N_OUT + 8] = seq  # exact as a float below 2^53
+        table = estimate_table(est, seq)  # built here, a little per cycle, so folds stay short
         self._est_chunks.setdefault(mode, []).append((slots, est.t, table))
 
     def take_pending(self):
@@ -60,13 +67,32 @@ class Store:
     # -- the histories (under lock) ------------------------------------------------------
     def fold(self, pose_chunks: list, est_chunks: dict, names: list) -> None:
         """Move poses and estimates of past cycles into the bodies' bounded histories, and hand them to the disk."""
-        folded = []  # (kind, slots, keys, rows): each table's append, handed to the disk as it is
+        folded = []  # (kind, slots, keys, rows) for the disk: the poses as appended, a state's time and seq only
         for ns in (False, True):
-            folded.append(("pose", *self._fold_into(self.poses, ns, ns, POSE_WIDTH, pose_chunks, ("pose", names))))
+            poses = self._fold_into(self.poses, ns, ns, POSE_WIDTH, pose_chunks, ("pose", names))
+            if poses:
+                folded += [("pose", *poses), *self._starts(*poses[:2])]
             for mode, chunks in est_chunks.items():
-                folded.append((mode, *self._fold_into(self.estimates, (mode, ns), ns, EST_WIDTH, chunks, (mode, names))))
+                states = self._fold_into(self.estimates, (mode, ns), ns, EST_WIDTH, chunks, (mode, names))
+                if states:
+                    folded.append((mode, states[0], states[1], states[2][:, EST_WIDTH - 1 :]))
         if self.sink is not None:
-            self.sink.submit([f for f in folded if len(f) > 1], names)
+            self.sink.submit(folded, names)
+
+    def _starts(self, slots, keys) -> list:
+        """A "start" marker at each slot's first pose since this service started or the slot was cleared: where the
+        engine was fresh, so that the states re-estimated at the next start (restore.py) are those published."""
+        if self.sink is None:
+            return []
+        first = {}
+        for i, slot in enumerate(np.asarray(slots).tolist()):
+            if slot not in self._started and slot not in first:
+                first[slot] = i
+        if not first:
+            return []
+        self._started.update(first)
+        at = np.fromiter(first.values(), np.int64, len(first))
+        return [("start", np.asarray(slots)[at], np.asarray(keys)[at], np.zeros((len(at), 1)))]
 
     def restore(self, kind: str, slot: int, keys: np.ndarray, rows: np.ndarray) -> None:
         """A body's history read back from disk, before anything new is folded (under lock)."""
@@ -99,6 +125,8 @@ class Store:
             kind, names = kind_names
             if self.sink is not None and slot_name(names, slot) is not None:
                 self.sink.forget(names[slot], kind)
+                if kind == "pose":  # its segments' markers went with that timeline
+                    self.sink.forget(names[slot], "start")
         table.append(slots, keys, rows)
         return slots, keys, rows
 
@@ -121,6 +149,7 @@ class Store:
             self.fold(poses, estimates, names)
             for table in (*self.poses.values(), *self.estimates.values()):
                 table.clear(slot)
+            self._started.discard(slot)
         if self.sink is not None and slot_name(names, slot) is not None:
             self.sink.forget(names[slot])
 
