@@ -143,6 +143,7 @@ def test_states_read_back_equal_those_published_across_restarts_gaps_and_dropout
     _send(client, "g", t[300:700])  # the second run: its engine starts fresh at t[300]
     wait_for(lambda: len(_states(client, "g", "causal")) == 700, what="the second run's states")
     before = {m: _states(client, "g", m) for m in ("causal", "centered")}
+    time.sleep(1.5)  # a SIGKILL may cost the last second: let that second pass
     proc.kill()  # SIGKILL: the centred states pending at the kill were never published
     proc.wait()
     proc, client = served(modes=modes)

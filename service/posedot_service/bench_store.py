@@ -99,13 +99,36 @@ def main(args) -> int:
                 times[name].append(write(path if "flat" in name else path.with_suffix(".sqlite3"), commits))
                 sizes[name] = _size(path if "flat" in name else path.with_suffix(".sqlite3"))
     result = {}
-    print(f"store writes: {bodies} bodies at {rate:g} Hz for {seconds:g} s ({poses:.0f} poses, each with one mode's estimate), "
+    print(f"store writes: {bodies} bodies at {rate:g} Hz for {seconds:g} s ({poses:.0f} poses, each with its state's time and seq), "
           f"a commit every 0.25 s; median of {repeat}:")
     for name in stores:
         s = statistics.median(times[name])
         result[name] = {"seconds": s, "poses_per_s": poses / s, "bytes_per_pose": sizes[name] / poses}
         print(f"  {name}: {poses / s:,.0f} poses/s, {sizes[name] / poses:.0f} bytes a pose on disk")
+    us = _restore_cost(repeat, 50_000 if args.quick else 1_000_000)
+    result["restore_us_per_pose"] = us
+    print(f"  restore at start, the states re-estimated from the poses: {us:.2f} µs a pose (one body, causal, window 0.1 s)")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(result, fh, indent=2)
     return 0
+
+
+def _restore_cost(repeat: int, n: int) -> float:
+    """µs a pose of restore.reestimated (what a start costs per pose kept), median of repeat."""
+    from posedot.synthetic import truth
+
+    from .config import EstimatorSettings
+    from .restore import reestimated
+
+    settings = EstimatorSettings(modes=["causal"])
+    t = 1.7e9 + np.arange(n) / 200.0
+    tr = truth(t - t[0])
+    rows = np.concatenate([tr["p"], tr["q"], np.ones((n, 1))], axis=1)
+    reestimated(settings, "causal", False, t[:2000], rows[:2000], t[:1], t[:2000], np.arange(2000.0))  # compiled first
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        reestimated(settings, "causal", False, t, rows, t[:1], t, np.arange(float(n)))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) / n * 1e6
