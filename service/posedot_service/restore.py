@@ -46,14 +46,17 @@ def restore(disk, bodies, store, lock, counters, settings) -> None:
                 continue
             bodies.set_time_type(track, ns)
         starts = kinds.get(START, (ns, pose_keys[:0], None))[1]
-        parts = [("pose", pose_keys, pose_rows)]
+        parts, next_seq = [("pose", pose_keys, pose_rows)], {}
         for mode in modes:
             if mode not in kinds or kinds[mode][0] != ns:
                 continue
             _, keys, rows = kinds[mode]
             if rows.shape[1] == 1:  # times and seq: re-estimated
+                next_seq[mode] = int(rows[:, 0].max()) + 1  # after every seq published, restored or not
                 keys, rows = reestimated(settings, mode, ns, pose_keys, pose_rows, starts, keys, rows[:, 0])
-            elif rows.shape[1] != EST_WIDTH:
+            elif rows.shape[1] == EST_WIDTH:
+                next_seq[mode] = int(rows[:, EST_WIDTH - 1].max()) + 1
+            else:
                 counters["history_not_restored"] += len(keys)
                 continue
             parts.append((mode, keys, rows))
@@ -62,9 +65,8 @@ def restore(disk, bodies, store, lock, counters, settings) -> None:
                 for kind, keys, rows in parts:
                     if len(keys):
                         store.restore(kind, track.slot, keys, rows)
-            for kind, keys, rows in parts[1:]:
-                if len(keys):
-                    bodies.continue_sequence(kind, track.slot, int(rows[-1, EST_WIDTH - 1]) + 1)
+            for mode, seq in next_seq.items():
+                bodies.continue_sequence(mode, track.slot, seq)
         counters["history_restored_rows"] += sum(len(k) for _, k, _ in parts)
     counters["history_skipped_chunks"] += disk.skipped
 
