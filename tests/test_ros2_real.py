@@ -187,26 +187,21 @@ def test_pose_stamped_both_ways(t, frame, p, q):
     assert (t2, frame2) == (t, frame) and bits(p2 + q2) == bits(p + q)
 
 
+@pytest.mark.parametrize("msgtype", [ros2.TWIST_STAMPED, ros2.ACCEL_STAMPED])
 @settings(max_examples=200, deadline=None)
 @given(t=stamps, frame=frames, lin=vec(3), ang=vec(3))
-def test_twist_stamped(t, frame, lin, ang):
-    ours = ros2.encode_twist_stamped(t, frame, lin, ang)
-    msg = deserialize_message(ours, TwistStamped)
+def test_twist_and_accel_stamped(msgtype, t, frame, lin, ang):
+    encode, cls, field, inner = {
+        ros2.TWIST_STAMPED: (ros2.encode_twist_stamped, TwistStamped, "twist", Twist),
+        ros2.ACCEL_STAMPED: (ros2.encode_accel_stamped, AccelStamped, "accel", Accel),
+    }[msgtype]
+    ours = encode(t, frame, lin, ang)
+    msg = deserialize_message(ours, cls)
     assert stamp_ns(msg.header) == t and msg.header.frame_id == frame
-    assert bits(xyz(msg.twist.linear) + xyz(msg.twist.angular)) == bits(lin + ang)
-    theirs = serialize_message(TwistStamped(header=header(t, frame), twist=Twist(linear=vector3(lin), angular=vector3(ang))))
-    assert_equal_but_padding(ours, theirs, ros2.TWIST_STAMPED)
-
-
-@settings(max_examples=200, deadline=None)
-@given(t=stamps, frame=frames, lin=vec(3), ang=vec(3))
-def test_accel_stamped(t, frame, lin, ang):
-    ours = ros2.encode_accel_stamped(t, frame, lin, ang)
-    msg = deserialize_message(ours, AccelStamped)
-    assert stamp_ns(msg.header) == t and msg.header.frame_id == frame
-    assert bits(xyz(msg.accel.linear) + xyz(msg.accel.angular)) == bits(lin + ang)
-    theirs = serialize_message(AccelStamped(header=header(t, frame), accel=Accel(linear=vector3(lin), angular=vector3(ang))))
-    assert_equal_but_padding(ours, theirs, ros2.ACCEL_STAMPED)
+    body = getattr(msg, field)
+    assert bits(xyz(body.linear) + xyz(body.angular)) == bits(lin + ang)
+    theirs = serialize_message(cls(header=header(t, frame), **{field: inner(linear=vector3(lin), angular=vector3(ang))}))
+    assert_equal_but_padding(ours, theirs, msgtype)
 
 
 @settings(max_examples=200, deadline=None)
