@@ -142,11 +142,11 @@ def encode_pose_stamped(t_ns: int, frame_id: str, p, q_wxyz) -> bytes:
 
 
 def encode_twist_stamped(t_ns: int, frame_id: str, linear, angular) -> bytes:
+    """TwistStamped; AccelStamped has the same layout (a header, then two Vector3)."""
     return CDR_LE + _header(t_ns, frame_id) + struct.pack("<6d", *linear, *angular)
 
 
-def encode_accel_stamped(t_ns: int, frame_id: str, linear, angular) -> bytes:
-    return CDR_LE + _header(t_ns, frame_id) + struct.pack("<6d", *linear, *angular)
+encode_accel_stamped = encode_twist_stamped
 
 
 def encode_odometry(t_ns: int, frame_id: str, child_frame_id: str, p, q_wxyz, linear, angular, pose_cov=None, twist_cov=None) -> bytes:
