@@ -23,7 +23,8 @@ class Estimates:
     a_world (first and second derivative of position). sigma_* are the
     standard deviations of each component. Rows whose window is too small or
     degenerate, or that are dropouts, have valid False and NaN values.
-    window is Δt in seconds, or NaN for a window of window_samples samples.
+    window is Δt in seconds, or NaN for a window of window_samples samples;
+    with method "smoother", the lag in seconds (0 in causal mode).
     """
 
     t: np.ndarray
@@ -44,12 +45,13 @@ class Estimates:
     window: float
     mode: str
     window_samples: int = 0
+    method: str = "window"
 
     def __len__(self) -> int:
         return len(self.t)
 
     @classmethod
-    def empty(cls, n: int, window: float, mode: str, t=None, window_samples: int = 0) -> "Estimates":
+    def empty(cls, n: int, window: float, mode: str, t=None, window_samples: int = 0, method: str = "window") -> "Estimates":
         vec = lambda: np.full((n, 3), np.nan)  # noqa: E731
         kw = {f.name: vec() for f in fields(cls) if f.name not in _SETTINGS + ("t", "p", "q", "n", "valid")}
         return cls(
@@ -61,15 +63,17 @@ class Estimates:
             window=window,
             mode=mode,
             window_samples=window_samples,
+            method=method,
             **kw,
         )
 
     @classmethod
-    def from_rows(cls, t, p, q, rows: np.ndarray, n, window: float, mode: str, window_samples: int = 0) -> "Estimates":
+    def from_rows(cls, t, p, q, rows: np.ndarray, n, window: float, mode: str, window_samples: int = 0,
+                  method: str = "window") -> "Estimates":
         """Estimates whose fields are views into solved rows (k, N_OUT) of the regression kernel."""
         fields_out = {name: rows[:, 3 * j : 3 * j + 3] for j, name in enumerate(OUTPUTS)}
         return cls(t=t, p=p, q=q, n=n, valid=rows[:, OUT_VALID] > 0, window=window, mode=mode,
-                   window_samples=window_samples, **fields_out)
+                   window_samples=window_samples, method=method, **fields_out)
 
     def take(self, index) -> "Estimates":
         """The rows at index (an int array, slice or bool mask)."""
@@ -80,18 +84,19 @@ class Estimates:
         return type(self)(**kw)
 
     @classmethod
-    def concat(cls, parts: list["Estimates"], window: float, mode: str, window_samples: int = 0) -> "Estimates":
+    def concat(cls, parts: list["Estimates"], window: float, mode: str, window_samples: int = 0,
+               method: str = "window") -> "Estimates":
         if not parts:
-            return cls.empty(0, window, mode, window_samples=window_samples)
+            return cls.empty(0, window, mode, window_samples=window_samples, method=method)
         kw = {}
         for f in fields(cls):
             if f.name in _SETTINGS:
                 continue
             kw[f.name] = np.concatenate([getattr(p, f.name) for p in parts])
-        return cls(window=window, mode=mode, window_samples=window_samples, **kw)
+        return cls(window=window, mode=mode, window_samples=window_samples, method=method, **kw)
 
 
-_SETTINGS = ("window", "mode", "window_samples")
+_SETTINGS = ("window", "mode", "window_samples", "method")
 
 
 def estimate(
@@ -104,8 +109,11 @@ def estimate(
     window_samples: int | None = None,
     quat_order: str = "wxyz",
     max_gap: float | None = None,
-    min_samples: int = 3,
+    min_samples: int | None = None,
     valid=None,
+    method: str = "window",
+    lag: float | None = None,
+    smoothing: tuple[float, float] | None = None,
 ) -> Estimates:
     """Estimate body-frame velocities and accelerations for every pose.
 
@@ -120,13 +128,31 @@ def estimate(
        pose i ("centered", N odd), or pose i and the N-1 before it ("causal").
     max_gap: a step in t longer than this splits the sequence (default: the
        window; 0.1 s with window_samples).
-    min_samples: fewer samples in a window give an invalid estimate.
+    min_samples: fewer samples in a window give an invalid estimate (default 3).
     valid: optional (n,) bool; False marks a dropout (tracking lost), whose
        p and q are ignored and which splits the sequence.
+    method: "window" (the paper's, above) or "smoother": a fixed-lag Kalman
+       smoother (posedot.smoother) whose estimate of pose i uses the samples
+       up to t_i + lag (default 0.06 s; causal mode: lag 0, the filter alone);
+       smoothing = (T_position, T_orientation), its time scales (default
+       0.012, 0.007 s). It takes no window; max_gap defaults to max(lag, 0.1 s)
+       and min_samples to 5 (a cubic per axis, and one more
+       for the noise scale).
 
     Raises InvalidPose naming the first bad sample.
     """
-    win = Window.of(window, mode, max_gap, min_samples, window_samples)
+    if method == "smoother":
+        if window is not None or window_samples is not None:
+            raise ValueError("method='smoother' takes lag and smoothing, not window or window_samples")
+        from .smoother import smooth
+
+        return smooth(t, p, q, mode, lag=lag, smoothing=smoothing, quat_order=quat_order, max_gap=max_gap,
+                      min_samples=min_samples, valid=valid)
+    if method != "window":
+        raise ValueError(f"method must be 'window' or 'smoother', not {method!r}")
+    if lag is not None or smoothing is not None:
+        raise ValueError("lag and smoothing apply to method='smoother'")
+    win = Window.of(window, mode, max_gap, 3 if min_samples is None else min_samples, window_samples)
     keys, p, q, present = check_arrays(t, p, q, quat_order, valid)
     n = len(keys)
     ns = is_ns(keys)

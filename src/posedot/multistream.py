@@ -41,6 +41,27 @@ def rejection(code: int, t, p, q_wxyz) -> tuple[str, str]:
         return reason, time_range_message(t)
     q = np.asarray(q_wxyz, dtype=float)
     return reason, problem_message(reason, p, q, float(np.sqrt(q @ q)))
+@njit(cache=True)
+def sample_problem(key, has_last, last_key, p, q, tol) -> int:
+    """The rejection code of one sample (0: none), the checks of StreamingEstimator in its order."""
+    if key - key != 0:  # NaN or inf (never for int ns)
+        return _NONFINITE_T
+    if not -TIME_LIMIT <= key <= TIME_LIMIT:
+        return _TIME_RANGE
+    if has_last and not key > last_key:
+        return _NOT_INCREASING
+    if not (np.isfinite(p[0]) and np.isfinite(p[1]) and np.isfinite(p[2])):
+        return _NONFINITE_P
+    if not (np.isfinite(q[0]) and np.isfinite(q[1]) and np.isfinite(q[2]) and np.isfinite(q[3])):
+        return _NONFINITE_Q
+    nn = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if nn == 0:
+        return _ZERO_Q
+    if not abs(nn - 1.0) <= tol:
+        return _FAR_Q
+    return _OK
+
+
 PARALLEL_ROWS = 1024  # estimates in one push from which the window solves run on all threads
 
 
@@ -125,28 +146,9 @@ def _push(slots, t, p, q, valid, first, keys, x, pre, st, anchor_key, anchor_x, 
                 st[b, _START] = st[b, _END] = st[b, _NEXT] = st[b, _LO] = st[b, _HAS_ANCHOR] = 0
             codes[s] = _OK
             continue
-        # the checks of StreamingEstimator, in its order
-        if key - key != 0:  # NaN or inf (never for int ns)
-            codes[s] = _NONFINITE_T
-            continue
-        if not -TIME_LIMIT <= key <= TIME_LIMIT:
-            codes[s] = _TIME_RANGE
-            continue
-        if st[b, _HAS_LAST] and not key > last_key[b]:
-            codes[s] = _NOT_INCREASING
-            continue
-        if not (np.isfinite(p[s, 0]) and np.isfinite(p[s, 1]) and np.isfinite(p[s, 2])):
-            codes[s] = _NONFINITE_P
-            continue
-        if not (np.isfinite(q[s, 0]) and np.isfinite(q[s, 1]) and np.isfinite(q[s, 2]) and np.isfinite(q[s, 3])):
-            codes[s] = _NONFINITE_Q
-            continue
-        nn = np.sqrt(q[s, 0] * q[s, 0] + q[s, 1] * q[s, 1] + q[s, 2] * q[s, 2] + q[s, 3] * q[s, 3])
-        if nn == 0:
-            codes[s] = _ZERO_Q
-            continue
-        if not abs(nn - 1.0) <= tol:
-            codes[s] = _FAR_Q
+        code = sample_problem(key, st[b, _HAS_LAST], last_key[b], p[s], q[s], tol)
+        if code != _OK:
+            codes[s] = code
             continue
         # room for one more sample in slot b
         start, end = st[b, _START], st[b, _END]
@@ -166,6 +168,7 @@ def _push(slots, t, p, q, valid, first, keys, x, pre, st, anchor_key, anchor_x, 
             st[b, _LO] -= start
             st[b, _START] = 0
         codes[s] = _OK
+        nn = np.sqrt(q[s, 0] * q[s, 0] + q[s, 1] * q[s, 1] + q[s, 2] * q[s, 2] + q[s, 3] * q[s, 3])
         sign = 1.0
         if st[b, _HAS_LAST]:
             dot = 0.0

@@ -9,6 +9,7 @@ import numpy as np
 from .batch import Estimates
 from .errors import InvalidPose
 from .multistream import MultiStreamingEstimator, rejection
+from .smoother import MultiSmoother
 from .validation import check_quat_order, to_wxyz
 from .windows import Window
 
@@ -49,6 +50,10 @@ class StreamingEstimator:
     buffered window are then recomputed exactly, so rounding never
     accumulates: O(window) once per window, O(1) amortised per pose. The
     state is a one-body `MultiStreamingEstimator`.
+
+    method="smoother" (with lag and smoothing, as in estimate) runs the
+    fixed-lag smoother instead: pose i's estimate is emitted once a pose more
+    than lag later arrives (at once in causal mode), or at a gap, or at flush.
     """
 
     def __init__(
@@ -59,11 +64,28 @@ class StreamingEstimator:
         window_samples: int | None = None,
         quat_order: str = "wxyz",
         max_gap: float | None = None,
-        min_samples: int = 3,
+        min_samples: int | None = None,
+        method: str = "window",
+        lag: float | None = None,
+        smoothing: tuple[float, float] | None = None,
     ):
-        win = Window.of(window, mode, max_gap, min_samples, window_samples)
         check_quat_order(quat_order)
-        self.window, self.window_samples, self.max_gap = win.seconds, win.samples, win.max_gap
+        self.method = method
+        if method == "smoother":
+            if window is not None or window_samples is not None:
+                raise ValueError("method='smoother' takes lag and smoothing, not window or window_samples")
+            checked = MultiSmoother(0, lag, smoothing, mode=mode, max_gap=max_gap, min_samples=min_samples)
+            self.window, self.window_samples, self.max_gap = checked.window, 0, checked.max_gap
+            min_samples = checked.min_samples
+        elif method == "window":
+            if lag is not None or smoothing is not None:
+                raise ValueError("lag and smoothing apply to method='smoother'")
+            win = Window.of(window, mode, max_gap, 3 if min_samples is None else min_samples, window_samples)
+            self.window, self.window_samples, self.max_gap = win.seconds, win.samples, win.max_gap
+            min_samples = win.min_samples
+        else:
+            raise ValueError(f"method must be 'window' or 'smoother', not {method!r}")
+        self.lag, self.smoothing = lag, smoothing
         self.mode = mode
         self.quat_order = quat_order
         self.min_samples = min_samples
@@ -120,7 +142,11 @@ class StreamingEstimator:
         return 0 if self._engine is None else self._engine.pending(0)
 
     # -- internals ------------------------------------------------------------
-    def _engine_for(self, ns: bool) -> MultiStreamingEstimator:
+    def _engine_for(self, ns: bool):
+        if self._engine is None and self.method == "smoother":
+            self._ns = ns
+            self._engine = MultiSmoother(1, self.lag, self.smoothing, mode=self.mode, ns=ns, quat_order=self.quat_order,
+                                         max_gap=self.max_gap, min_samples=self.min_samples)
         if self._engine is None:
             self._ns = ns
             self._engine = MultiStreamingEstimator(
@@ -132,7 +158,7 @@ class StreamingEstimator:
 
     def _empty(self) -> Estimates:
         t = np.zeros(0, dtype=np.int64 if self._ns else np.float64)
-        return Estimates.empty(0, self.window, self.mode, t=t, window_samples=self.window_samples)
+        return Estimates.empty(0, self.window, self.mode, t=t, window_samples=self.window_samples, method=self.method)
 
     def _structure(self, t, p, q, base: int, rejected: list):
         """Well-formed samples as arrays: (their indices, keys, p (m,3), q (m,4))."""

@@ -1,0 +1,246 @@
+"""method="smoother": a fixed-lag Kalman smoother, beside the paper's sliding window.
+
+Position is a constant-jerk chain per world axis; orientation an error-state
+constant-jerk chain on SO(3) (nominal q; body-frame ω, α and jerk). Each
+chain's time scale T sets its bandwidth (smoother_model); pose k's estimate
+uses every sample of its segment up to t_k + lag. The noise scale is
+estimated from the innovations (an exponential mean over TAU seconds), so σ
+needs no noise setting. A gap longer than max_gap, or a dropout, restarts it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .multistream import sample_problem
+from .regression import N_OUT
+from .smoother_back import estimate_row
+from .smoother_kernel import I_C_LEN, I_END, I_NEXT, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
+from .timebase import beyond, edge_resolution, span
+from .validation import QUAT_NORM_TOLERANCE, check_quat_order, to_wxyz
+
+METHODS = ("window", "smoother")
+DEFAULT_LAG = 0.06
+DEFAULT_SMOOTHING = (0.012, 0.007)  # s: position, orientation
+TAU = 1.0  # s: the noise scale's memory
+MIN_SAMPLES = 5  # a cubic per axis, and one innovation more for the noise scale
+
+
+@dataclass(frozen=True)
+class Smoothing:
+    lag: float
+    position: float  # the chains' time scales T, s
+    orientation: float
+    max_gap: float
+    min_samples: int
+
+    @classmethod
+    def of(cls, lag=None, smoothing=None, max_gap=None, min_samples=None) -> "Smoothing":
+        """Validated settings: lag (s, ≥ 0; 0 is the causal filter), smoothing (T_position, T_orientation) s."""
+        min_samples = MIN_SAMPLES if min_samples is None else min_samples
+        lag = DEFAULT_LAG if lag is None else lag
+        if not _number(lag) or lag < 0:
+            raise ValueError(f"lag must be a number of seconds >= 0, not {lag!r}")
+        smoothing = DEFAULT_SMOOTHING if smoothing is None else smoothing
+        try:
+            tp, to = smoothing
+        except (TypeError, ValueError):
+            raise ValueError(f"smoothing must be two time scales (position, orientation) in seconds, not {smoothing!r}") from None
+        for name, v in (("position", tp), ("orientation", to)):
+            if not _number(v) or v <= 0:
+                raise ValueError(f"smoothing {name} must be a positive number of seconds, not {v!r}")
+        max_gap = max(float(lag), 0.1) if max_gap is None else max_gap
+        if not _number(max_gap) or max_gap <= 0:
+            raise ValueError(f"max_gap must be a positive number of seconds, not {max_gap!r}")
+        if not (isinstance(min_samples, (int, np.integer)) and not isinstance(min_samples, bool) and min_samples >= MIN_SAMPLES):
+            raise ValueError(f"min_samples must be an integer >= {MIN_SAMPLES} for the smoother (a cubic per axis and the noise), "
+                             f"not {min_samples!r}")
+        return cls(float(lag), float(tp), float(to), float(max_gap), int(min_samples))
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+@njit(cache=True)
+def _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o):
+    cap = ring.shape[1]
+    k, m = slot_i[b, I_NEXT], slot_i[b, I_END] - 1
+    o_n[o] = estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, o_rows[o])
+    o_slot[o], o_key[o] = b, rkeys[b, k % cap]
+    o_rows[o, N_OUT:] = ring[b, k % cap, RAW:RAW + 7]
+    slot_i[b, I_NEXT] = k + 1
+    return o + 1
+
+
+@njit(cache=True)
+def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, last_key, has_last,
+          unit, lag, gap, rel, res, tp, to, tau, min_n, tol, flush_all, codes, o_slot, o_key, o_n, o_rows, work):
+    """Samples first.. in order; returns (estimates emitted, the first sample not done: a full ring to grow)."""
+    cap = ring.shape[1]
+    o = 0
+    if flush_all:
+        for b in range(slot_i.shape[0]):
+            while slot_i[b, I_NEXT] < slot_i[b, I_END]:
+                o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
+            has_last[b] = False
+        return o, len(slots)
+    for s in range(first, len(slots)):
+        b, key = slots[s], keys[s]
+        if valid[s]:
+            codes[s] = sample_problem(key, has_last[b], last_key[b], p[s], q[s], tol)
+            if codes[s] != 0:
+                continue
+        if not valid[s] or (has_last[b] and beyond(key, last_key[b], gap, rel, res)):  # the segment ends
+            while slot_i[b, I_NEXT] < slot_i[b, I_END]:
+                o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
+            has_last[b] = False
+            if not valid[s]:
+                continue
+        while slot_i[b, I_NEXT] < slot_i[b, I_END] and beyond(key, rkeys[b, slot_i[b, I_NEXT] % cap], lag, rel, res):
+            o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
+        if slot_i[b, I_END] - slot_i[b, I_NEXT] == cap:
+            return o, s
+        j = slot_i[b, I_END]
+        if has_last[b]:
+            forward(b, j, key, p[s], q[s], (key - last_key[b]) * unit, ring, slot_f, slot_i, tp, to, tau, work)
+        else:
+            start_segment(b, j, p[s], q[s], ring, slot_f, slot_i, cap)
+        r = j % cap
+        rkeys[b, r] = key
+        ring[b, r, RAW:RAW + 3] = p[s]
+        ring[b, r, RAW + 3:RAW + 7] = q[s]
+        slot_i[b, I_END] = j + 1
+        last_key[b], has_last[b] = key, True
+        while slot_i[b, I_NEXT] < slot_i[b, I_END] and not beyond(rkeys[b, slot_i[b, I_NEXT] % cap] + lag, key, 0, rel, res):
+            o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
+    return o, len(slots)
+
+
+class MultiSmoother:
+    """The smoother for many bodies (integer slots), all with the same settings and time type.
+
+    push() takes poses of any bodies in arrival order and returns, like
+    MultiStreamingEstimator.push, (slot per estimate, Estimates, rejection code per pose).
+    """
+
+    def __init__(self, slots: int, lag=None, smoothing=None, *, mode: str = "centered", ns: bool = False,
+                 quat_order: str = "wxyz", max_gap=None, min_samples: int | None = None, capacity: int = 64):
+        if mode not in ("centered", "causal"):
+            raise ValueError(f"mode must be 'centered' or 'causal', not {mode!r}")
+        cfg = Smoothing.of(0.0 if mode == "causal" else lag, smoothing, max_gap, min_samples)
+        check_quat_order(quat_order)
+        self.settings, self.ns, self.quat_order = cfg, ns, quat_order
+        self.lag, self.max_gap, self.min_samples = cfg.lag, cfg.max_gap, cfg.min_samples
+        self.window, self.mode, self.window_samples = cfg.lag, mode, 0  # as Estimates say them
+        self._kd = np.int64 if ns else np.float64
+        self._rel, self._res = edge_resolution(ns)
+        self._ring = np.zeros((slots, capacity, N_RING))
+        self._rkeys = np.zeros((slots, capacity), self._kd)
+        self._slot_f = np.zeros((slots, N_SLOT_F))
+        self._slot_i = np.zeros((slots, N_SLOT_I), np.int64)
+        self._ctab = np.zeros((slots, capacity + 1, 8))
+        self._last_key = np.zeros(slots, self._kd)
+        self._has_last = np.zeros(slots, np.bool_)
+        self._work = np.zeros((N_WORK, 4, 4))
+
+    @property
+    def slots(self) -> int:
+        return self._slot_i.shape[0]
+
+    def pending(self, slot: int) -> int:
+        return int(self._slot_i[slot, I_END] - self._slot_i[slot, I_NEXT])
+
+    def reset_slot(self, slot: int) -> None:
+        """Forget a slot's stream (its pending estimates too), for a new body."""
+        self._slot_i[slot] = 0
+        self._slot_f[slot] = 0.0
+        self._has_last[slot] = False
+
+    def add_slots(self, count: int) -> None:
+        grow = lambda a: np.concatenate([a, np.zeros((count,) + a.shape[1:], a.dtype)])  # noqa: E731
+        for name in ("_ring", "_rkeys", "_slot_f", "_slot_i", "_ctab", "_last_key", "_has_last"):
+            setattr(self, name, grow(getattr(self, name)))
+
+    def push(self, slots, t, p, q, valid=None):
+        """Poses (slot, t, p, q[, valid]) in arrival order -> (slot per estimate, Estimates, codes per pose)."""
+        slots = np.ascontiguousarray(slots, np.int64)
+        n = len(slots)
+        t = np.ascontiguousarray(t, self._kd)
+        p = np.ascontiguousarray(p, np.float64).reshape(n, 3)
+        q = np.ascontiguousarray(q, np.float64).reshape(n, 4)
+        if self.quat_order == "xyzw":
+            q = np.ascontiguousarray(to_wxyz(q, "xyzw"))
+        valid = np.ones(n, np.bool_) if valid is None else np.ascontiguousarray(valid, np.bool_)
+        return self._run(slots, t, p, q, valid, False)
+
+    def flush(self):
+        """End of all streams: every pending estimate, as push() returns them."""
+        z = np.zeros(0, np.int64)
+        return self._run(z, np.zeros(0, self._kd), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0, np.bool_), True)
+
+    def _run(self, slots, t, p, q, valid, flush_all):
+        n = len(slots)
+        codes = np.zeros(n, np.int64)
+        cfg, parts, first = self.settings, [], 0
+        while True:
+            room = n - first + int((self._slot_i[:, I_END] - self._slot_i[:, I_NEXT]).sum()) + 1
+            out = (np.empty(room, np.int64), np.empty(room, self._kd), np.empty(room, np.int64), np.empty((room, N_OUT + 7)))
+            m, first = _push(slots, t, p, q, valid, first, self._ring, self._rkeys, self._slot_f,
+                             self._slot_i, self._ctab, self._last_key, self._has_last, 1e-9 if self.ns else 1.0, span(cfg.lag, self.ns),
+                             span(cfg.max_gap, self.ns), self._rel, self._res, cfg.position, cfg.orientation, TAU,
+                             cfg.min_samples, QUAT_NORM_TOLERANCE, flush_all, codes, *out, self._work)
+            parts.append([a[:m] for a in out])
+            if first >= n:
+                break
+            self._grow()
+        body, key, count, rows = (np.concatenate(c) for c in zip(*parts))
+        from .batch import Estimates
+
+        est = Estimates.from_rows(key, rows[:, N_OUT:N_OUT + 3], rows[:, N_OUT + 3:], rows[:, :N_OUT], count,
+                                  self.window, self.mode, method="smoother")
+        return body, est, codes
+
+    def _grow(self) -> None:
+        """Twice the ring, each sample at its index modulo the new capacity."""
+        cap = self._ring.shape[1]
+        new = 2 * cap
+        for name in ("_ring", "_rkeys"):
+            old = getattr(self, name)
+            grown = np.zeros((old.shape[0], new) + old.shape[2:], old.dtype)
+            for b in range(old.shape[0]):
+                end = int(self._slot_i[b, I_END])
+                live = np.arange(max(end - cap, 0), end)
+                grown[b, live % new] = old[b, live % cap]
+            setattr(self, name, grown)
+        self._ctab = np.zeros((self.slots, new + 1, 8))
+        self._slot_i[:, I_C_LEN] = 0
+
+
+def smooth(t, p, q, mode="centered", *, lag=None, smoothing=None, quat_order="wxyz", max_gap=None, min_samples=None,
+           valid=None):
+    """posedot.estimate(..., method="smoother"): every pose of one body through the streaming kernel, then a flush."""
+    from .batch import Estimates
+    from .timebase import is_ns
+    from .validation import check_arrays
+
+    keys, p, q, present = check_arrays(t, p, q, quat_order, valid)
+    engine = MultiSmoother(1, lag, smoothing, mode=mode, ns=is_ns(keys), max_gap=max_gap, min_samples=min_samples,
+                           capacity=64)
+    n = len(keys)
+    p_in = np.where(present[:, None], p, 0.0)
+    q_in = np.where(present[:, None], q, np.array([1.0, 0.0, 0.0, 0.0]))
+    _, pushed, codes = engine.push(np.zeros(n, np.int64), keys, p_in, q_in, present)
+    _, rest, _ = engine.flush()
+    if codes.any():  # check_arrays refuses all the kernel does
+        raise RuntimeError(f"the smoother refused pose {int(np.flatnonzero(codes)[0])}, which check_arrays passed")
+    done = Estimates.concat([pushed, rest], engine.window, mode, method="smoother")
+    out = Estimates.empty(n, engine.window, mode, t=np.asarray(t).copy(), method="smoother")
+    for f in ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha",
+              "n", "valid"):
+        getattr(out, f)[present] = getattr(done, f)
+    out.p[present], out.q[present] = p[present], q[present]
+    return out

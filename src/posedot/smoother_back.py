@@ -1,0 +1,149 @@
+"""The smoother's backward pass over the lag (RTS) and the estimate it gives, in the regression kernel's row layout.
+
+e = x_smoothed - x_filtered; e_m = 0 at the newest sample m used, and
+e_{j-1} = G_{j-1} (K_j ν_j + e_j); P_s - P_f follows
+ΔP_{j-1} = G_{j-1} (ΔP_j - K_j S_j K_jᵀ) G_{j-1}ᵀ. With frozen gains
+(smoother_kernel) e_k = Σᵢ cᵢ ν_{k+i}, cᵢ = Gⁱ K, tabled once per freeze.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .regression import OUT_VALID
+from .smoother_kernel import DIAG, DO, DP, GP, I_C_LEN, I_SEG, I_STEADY, I_VAR_LEN, LAM, MP, NU, OF, PF, QF, S_G, S_K, S_VAR
+from .smoother_model import N, quat_exp_right
+
+
+@njit(cache=True)
+def _back_full(b, k, m, ring, work):
+    cap = ring.shape[1]
+    w = work[12]
+    for chain in range(2):
+        e = work[10 + chain]
+        e[:] = 0.0
+        dcol, g = (DP, GP) if chain == 0 else (DO, GP + 16)
+        for j in range(m, k, -1):
+            rj, rg = j % cap, (j - 1) % cap
+            for i in range(N):
+                for a in range(3):
+                    w[i, a] = ring[b, rj, dcol + 3 * i + a] + e[i, a]
+            for i in range(N):
+                for a in range(3):
+                    acc = 0.0
+                    for c in range(N):
+                        acc += ring[b, rg, g + 4 * i + c] * w[c, a]
+                    e[i, a] = acc
+
+
+@njit(cache=True)
+def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
+    """e_k = Σᵢ cᵢ ν_{k+i}, extending the table of cᵢ = Gⁱ K as far as needed."""
+    cap = ring.shape[1]
+    for i in range(slot_i[b, I_C_LEN] + 1, m - k + 1):
+        for chain in range(2):
+            g = S_G + 16 * chain
+            for r in range(N):
+                acc = 0.0
+                for c in range(N):
+                    prev = slot_f[b, S_K + 4 * chain + c] if i == 1 else ctab[b, i - 1, 4 * chain + c]
+                    acc += slot_f[b, g + 4 * r + c] * prev
+                ctab[b, i, 4 * chain + r] = acc
+        slot_i[b, I_C_LEN] = i
+    for chain in range(2):
+        e = work[10 + chain]
+        e[:] = 0.0
+        for i in range(1, m - k + 1):
+            rj = (k + i) % cap
+            for r in range(N):
+                c = ctab[b, i, 4 * chain + r]
+                for a in range(3):
+                    e[r, a] += c * ring[b, rj, NU + 3 * chain + a]
+
+
+@njit(cache=True)
+def _variances(b, k, m, ring, slot_f, slot_i, work):
+    """diag P_s(k) of both chains into slot_f[S_VAR:S_VAR+8]; with frozen gains, once per number of samples ahead."""
+    frozen = slot_i[b, I_STEADY] >= m - k + 1
+    if frozen and slot_i[b, I_VAR_LEN] == m - k:
+        return
+    cap = ring.shape[1]
+    dp, tmp = work[13], work[14]
+    for chain in range(2):
+        dp[:] = 0.0
+        g, mm = GP + 16 * chain, MP + 16 * chain
+        for j in range(m, k, -1):
+            rj, rg = j % cap, (j - 1) % cap
+            for i in range(N):  # tmp = (ΔP_j - K S Kᵀ) Gᵀ
+                for c in range(N):
+                    acc = 0.0
+                    for d in range(N):
+                        acc += (dp[i, d] - ring[b, rj, mm + 4 * i + d]) * ring[b, rg, g + 4 * c + d]
+                    tmp[i, c] = acc
+            for i in range(N):  # ΔP_{j-1} = G tmp
+                for c in range(N):
+                    acc = 0.0
+                    for d in range(N):
+                        acc += ring[b, rg, g + 4 * i + d] * tmp[d, c]
+                    dp[i, c] = acc
+        for i in range(N):
+            slot_f[b, S_VAR + 4 * chain + i] = ring[b, k % cap, DIAG + 4 * chain + i] + dp[i, i]
+    slot_i[b, I_VAR_LEN] = m - k if frozen else -1
+
+
+@njit(cache=True)
+def estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, row):
+    """Pose k's estimate from the samples up to m into row (OUTPUTS, then valid); returns n, the samples used."""
+    cap = ring.shape[1]
+    n = m - slot_i[b, I_SEG] + 1
+    if n < min_n:
+        row[:OUT_VALID] = np.nan
+        row[OUT_VALID] = 0.0
+        return n
+    if slot_i[b, I_STEADY] >= m - k:
+        _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work)
+    else:
+        _back_full(b, k, m, ring, work)
+    _variances(b, k, m, ring, slot_f, slot_i, work)
+    rk, rm = k % cap, m % cap
+    ep, eo, qs = work[10], work[11], work[8][2]
+    quat_exp_right(ring[b, rk, QF:QF + 4], eo[0], qs)
+    w, x, y, z = qs[0], qs[1], qs[2], qs[3]
+    rot = work[9]  # R(qs), body -> world
+    rot[0, 0], rot[0, 1], rot[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    rot[1, 0], rot[1, 1], rot[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    rot[2, 0], rot[2, 1], rot[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    for a in range(3):
+        row[12 + a] = (ring[b, rk, PF + 3 + a] + ep[1, a]) / tp  # v_world
+        row[15 + a] = (ring[b, rk, PF + 6 + a] + ep[2, a]) / tp**2  # a_world
+        row[3 + a] = (ring[b, rk, OF + a] + eo[1, a]) / to  # omega
+        row[9 + a] = (ring[b, rk, OF + 3 + a] + eo[2, a]) / to**2  # alpha
+    _body_frame(row, rot, ring[b, rm, LAM], ring[b, rm, LAM + 1], slot_f[b, S_VAR:S_VAR + 8], tp, to)
+    row[OUT_VALID] = 1.0
+    return n
+
+
+@njit(cache=True)
+def _body_frame(row, rot, lam_p, lam_o, var, tp, to):
+    """v = Rᵀ v_world, a = Rᵀ a_world - ω × v, and every σ: first order, the components independent."""
+    var_vw, var_aw = lam_p * var[1] / tp**2, lam_p * var[2] / tp**4
+    var_th, var_w, var_al = lam_o * var[4], lam_o * var[5] / to**2, lam_o * var[6] / to**4
+    vv = aa = ww = 0.0
+    for a in range(3):
+        row[a] = rot[0, a] * row[12] + rot[1, a] * row[13] + rot[2, a] * row[14]
+        row[6 + a] = rot[0, a] * row[15] + rot[1, a] * row[16] + rot[2, a] * row[17]  # Rᵀ a_world, for now
+        vv += row[a] ** 2
+        aa += row[6 + a] ** 2
+        ww += row[3 + a] ** 2
+    for a in range(3):
+        row[24 + a] = math.sqrt(var_aw + var_th * (aa - row[6 + a] ** 2) + var_w * (vv - row[a] ** 2)
+                                + var_vw * (ww - row[3 + a] ** 2))
+    for a in range(3):
+        b1, b2 = (a + 1) % 3, (a + 2) % 3
+        row[6 + a] -= row[3 + b1] * row[b2] - row[3 + b2] * row[b1]
+        row[18 + a] = math.sqrt(var_vw + var_th * (vv - row[a] ** 2))
+        row[21 + a] = math.sqrt(var_w)
+        row[27 + a] = math.sqrt(var_al)

@@ -1,0 +1,186 @@
+"""The fixed-lag smoother's compiled step: a Kalman filter forward, Rauch-Tung-Striebel back over the lag.
+
+Per body ("slot") a ring of its last samples holds what the backward pass
+needs: the filtered states, each update's innovation ν and correction K·ν,
+the gains G, and K S Kᵀ for the covariance. Pose k's estimate uses the
+samples up to t_k + lag (or its segment's end), running
+e_{j-1} = G_{j-1} (K_j ν_j + e_j) from the newest of them back to k, where
+e = x_smoothed - x_filtered (RTS). The same kernel serves batch and
+streaming, so they agree exactly. The chains are in smoother_model.
+
+Steady state: once a step leaves P_f within STEADY_REL of the last (and the
+step itself is within STEADY_REL of the one that made it), the gains are
+frozen, and while steps stay within STEADY_REL of that one they are reused:
+then e_k = Σᵢ cᵢ ν_{k+i} with cᵢ = Gⁱ K, and σ is the same for every pose
+with as many samples ahead. 1 ns of jitter in a 3.5 ms step is 3e-7.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .smoother_model import N, predict_cov, quat_exp_right, quat_log_between, smoother_gain, start_cov, transition, update_cov
+
+# per-sample ring columns: filtered position chain (4×3), nominal q, filtered ω α ζ (3×3), the innovations (2×3),
+# the corrections K ν (4×3 each), RTS gains to the next sample (4×4 each), K S Kᵀ (4×4 each), diag P_f (4 each),
+# the noise scales, the pose as given
+PF, QF, OF, NU, DP, DO, GP, MP, DIAG, LAM, RAW = 0, 12, 16, 25, 31, 43, 55, 87, 119, 127, 129
+N_RING = 136
+# per-slot float state: P_f of both chains, the scales' sums, σ² cached, the frozen step, gains, K S Kᵀ, diag P_f,
+# K and S
+S_PF, S_LAM, S_VAR, S_H, S_G, S_M, S_DIAG, S_K, S_S = 0, 32, 36, 44, 45, 77, 109, 117, 125
+N_SLOT_F = 127
+# per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
+# σ cache's lag (-1: none)
+I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_VAR_LEN = range(7)
+N_SLOT_I = 7
+N_WORK = 16
+INFORMATIVE = 4  # a segment's first 4 innovations fit its cubic exactly and say nothing of the noise
+STEADY_REL = 1e-6
+
+
+@njit(cache=True)
+def start_segment(b, j, p, q, ring, slot_f, slot_i, cap):
+    """Sample j opens a segment: the state is the pose itself, its derivatives unknown."""
+    r = j % cap
+    ring[b, r, :RAW] = 0.0
+    for a in range(3):
+        ring[b, r, PF + a] = p[a]
+    nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    for i in range(4):
+        ring[b, r, QF + i] = q[i] / nq
+    pf = np.empty((N, N))
+    start_cov(pf)
+    for chain in range(2):
+        for i in range(N):
+            ring[b, r, DIAG + 4 * chain + i] = pf[i, i]
+            for k in range(N):
+                slot_f[b, S_PF + 16 * chain + 4 * i + k] = pf[i, k]
+        ring[b, r, LAM + chain] = np.nan
+    slot_f[b, S_LAM:S_LAM + 4] = 0.0
+    slot_i[b, I_SEG] = j
+    slot_i[b, I_STEADY] = slot_i[b, I_FROZEN] = slot_i[b, I_C_LEN] = 0
+    slot_i[b, I_VAR_LEN] = -1
+
+
+@njit(cache=True)
+def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
+    """Both chains' covariance step, or the frozen one; F into work[0..1], K into work[6][chain], S into
+    work[6][2, chain]. Stores G (at rp), K S Kᵀ and diag P_f (at r)."""
+    for chain in range(2):
+        transition(h / (tp if chain == 0 else to), work[chain])
+    if slot_i[b, I_FROZEN] and abs(h - slot_f[b, S_H]) <= STEADY_REL * slot_f[b, S_H]:
+        ring[b, rp, GP:GP + 32] = slot_f[b, S_G:S_G + 32]
+        ring[b, r, MP:MP + 32] = slot_f[b, S_M:S_M + 32]
+        ring[b, r, DIAG:DIAG + 8] = slot_f[b, S_DIAG:S_DIAG + 8]
+        for chain in range(2):
+            for i in range(N):
+                work[6][chain, i] = slot_f[b, S_K + 4 * chain + i]
+            work[6][2, chain] = slot_f[b, S_S + chain]
+        slot_i[b, I_STEADY] += 1
+        return
+    converged = True
+    pp, pf, g = work[2], work[3], work[4]
+    for chain in range(2):
+        u = h / (tp if chain == 0 else to)
+        base = S_PF + 16 * chain
+        for i in range(N):
+            for k in range(N):
+                pf[i, k] = slot_f[b, base + 4 * i + k]
+        predict_cov(pf, u, work[chain], pp)
+        smoother_gain(pf, work[chain], pp, g, work[5])
+        for i in range(16):
+            ring[b, rp, GP + 16 * chain + i] = g[i // 4, i % 4]
+        gain = work[6][chain]
+        s = update_cov(pp, pf, gain)
+        work[6][2, chain] = s
+        for i in range(N):
+            old = slot_f[b, base + 5 * i]
+            converged = converged and abs(pf[i, i] - old) <= STEADY_REL * abs(old)
+            ring[b, r, DIAG + 4 * chain + i] = pf[i, i]
+            for k in range(N):
+                slot_f[b, base + 4 * i + k] = pf[i, k]
+                ring[b, r, MP + 16 * chain + 4 * i + k] = gain[i] * gain[k] * s
+    if converged and abs(h - slot_f[b, S_H]) <= STEADY_REL * h:  # freeze what this step made
+        slot_f[b, S_G:S_G + 32] = ring[b, rp, GP:GP + 32]
+        slot_f[b, S_M:S_M + 32] = ring[b, r, MP:MP + 32]
+        slot_f[b, S_DIAG:S_DIAG + 8] = ring[b, r, DIAG:DIAG + 8]
+        for chain in range(2):
+            for i in range(N):
+                slot_f[b, S_K + 4 * chain + i] = work[6][chain, i]
+            slot_f[b, S_S + chain] = work[6][2, chain]
+        slot_i[b, I_FROZEN], slot_i[b, I_STEADY], slot_i[b, I_C_LEN], slot_i[b, I_VAR_LEN] = 1, 1, 0, -1
+    else:
+        slot_i[b, I_FROZEN] = slot_i[b, I_STEADY] = 0
+    slot_f[b, S_H] = h
+
+
+@njit(cache=True)
+def _correct(b, r, chain, nu, s, ring, work):
+    """Store ν and K ν; add K ν to the predicted state work[7]; returns ν·ν / (3 S)."""
+    x, gain = work[7], work[6][chain]
+    dcol = DP if chain == 0 else DO
+    for a in range(3):
+        ring[b, r, NU + 3 * chain + a] = nu[a]
+        for i in range(N):
+            d = gain[i] * nu[a]
+            ring[b, r, dcol + 3 * i + a] = d
+            x[i, a] += d
+    return (nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]) / (3.0 * s)
+
+
+@njit(cache=True)
+def _states(b, r, rp, p, q, ring, work):
+    """Both chains' predict and update; returns the normalised innovations squared (position, orientation)."""
+    x, nu, phi, q_pred = work[7], work[8][0], work[8][1], work[8][2]
+    f = work[0]
+    for a in range(3):
+        for i in range(N):
+            acc = 0.0
+            for k in range(i, N):
+                acc += f[i, k] * ring[b, rp, PF + 3 * k + a]
+            x[i, a] = acc
+        nu[a] = p[a] - x[0, a]
+    nis_p = _correct(b, r, 0, nu, work[6][2, 0], ring, work)
+    for i in range(N):
+        for a in range(3):
+            ring[b, r, PF + 3 * i + a] = x[i, a]
+    # orientation: θ (state 0) is 0 after every update, folded into the nominal q
+    f = work[1]
+    for a in range(3):
+        for i in range(N):
+            acc = 0.0
+            for k in range(max(i, 1), N):
+                acc += f[i, k] * ring[b, rp, OF + 3 * (k - 1) + a]
+            x[i, a] = acc
+        phi[a] = x[0, a]
+    quat_exp_right(ring[b, rp, QF:QF + 4], phi, q_pred)
+    quat_log_between(q_pred, q, nu)
+    nis_o = _correct(b, r, 1, nu, work[6][2, 1], ring, work)
+    for a in range(3):
+        phi[a] = x[0, a] - phi[a]  # the update's rotation alone: q_pred holds the prediction's
+    quat_exp_right(q_pred, phi, ring[b, r, QF:QF + 4])
+    for i in range(1, N):
+        for a in range(3):
+            ring[b, r, OF + 3 * (i - 1) + a] = x[i, a]
+    return nis_p, nis_o
+
+
+@njit(cache=True)
+def forward(b, j, key, p, q, h, ring, slot_f, slot_i, tp, to, tau, work):
+    """The filter's step for sample j (the slot's j-th) of slot b, h seconds after the one before."""
+    cap = ring.shape[1]
+    r, rp = j % cap, (j - 1) % cap
+    _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work)
+    nis = _states(b, r, rp, p, q, ring, work)
+    beta = math.exp(-h / tau)
+    informative = j - slot_i[b, I_SEG] >= INFORMATIVE
+    for chain in range(2):
+        lam = S_LAM + 2 * chain
+        slot_f[b, lam] = beta * slot_f[b, lam] + (nis[chain] if informative else 0.0)
+        slot_f[b, lam + 1] = beta * slot_f[b, lam + 1] + (1.0 if informative else 0.0)
+        den = slot_f[b, lam + 1]
+        ring[b, r, LAM + chain] = slot_f[b, lam] / den if den > 0 else np.nan

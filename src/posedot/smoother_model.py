@@ -1,0 +1,138 @@
+"""The smoother's motion model: a constant-jerk chain per axis, in a local time scale.
+
+Each axis of position (world frame) and of the body-frame orientation error
+is a chain s = [x, x'·T, x''·T², x'''·T³] driven by white snap, observed in
+its first state. T is the chain's time scale: with the measurement variance
+taken as 1, the snap's spectral density is T⁻⁷, so the gains depend on h/T
+alone and never on the data's units or noise level (that scale is estimated
+from the innovations instead). In the scaled time u = h/T:
+
+    F(u) = [[1, u, u²/2, u³/6], [0, 1, u, u²/2], [0, 0, 1, u], [0, 0, 0, 1]]
+    Q(u)ᵢⱼ = u^(7-i-j) / ((3-i)! (3-j)! (7-i-j))      (integrated white snap)
+
+The three axes of a chain share one covariance: the noise is taken isotropic
+and the orientation's cross-axis coupling (-[ω]×) is left out of the
+covariance, so every covariance here is 4×4. Functions work in place on
+small arrays, for the compiled kernel.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+N = 4  # states per axis
+_FACT = (1.0, 1.0, 2.0, 6.0)
+DIFFUSE = 1e6  # prior variance of the derivatives at a segment's start, in units of the measurement's
+
+
+@njit(cache=True)
+def transition(u, f):
+    f[:] = 0.0
+    u2, u3 = u * u / 2.0, u * u * u / 6.0
+    for i in range(N):
+        f[i, i] = 1.0
+    f[0, 1] = f[1, 2] = f[2, 3] = u
+    f[0, 2] = f[1, 3] = u2
+    f[0, 3] = u3
+
+
+@njit(cache=True)
+def predict_cov(pf, u, f, pp):
+    """pp = F pf Fᵀ + Q(u), for f = F(u)."""
+    for i in range(N):
+        for j in range(N):
+            acc = 0.0
+            for k in range(N):
+                fik = f[i, k]
+                if fik != 0.0:
+                    for m in range(N):
+                        acc += fik * pf[k, m] * f[j, m]
+            e = 7 - i - j
+            pp[i, j] = acc + u**e / (_FACT[3 - i] * _FACT[3 - j] * e)
+
+
+@njit(cache=True)
+def update_cov(pp, pf, gain):
+    """Measurement of state 0 with unit variance: pf and the gain K from the prediction pp; returns S."""
+    s = pp[0, 0] + 1.0
+    for i in range(N):
+        gain[i] = pp[i, 0] / s
+    for i in range(N):
+        for j in range(N):
+            pf[i, j] = pp[i, j] - gain[i] * gain[j] * s
+    for i in range(N):  # exact symmetry, so batch and stream round alike
+        for j in range(i):
+            pf[i, j] = pf[j, i]
+    return s
+
+
+@njit(cache=True)
+def start_cov(pf):
+    """The posterior after a segment's first measurement under a diffuse prior on the derivatives."""
+    for i in range(N):
+        for j in range(N):
+            pf[i, j] = 0.0
+    pf[0, 0] = 1.0
+    for i in range(1, N):
+        pf[i, i] = DIFFUSE
+
+
+@njit(cache=True)
+def smoother_gain(pf, f, pp, g, work):
+    """g = pf Fᵀ pp⁻¹ (Rauch-Tung-Striebel), by a Cholesky solve of pp gᵀ = F pf. work: (N, N)."""
+    chol = work
+    for i in range(N):
+        for j in range(i + 1):
+            acc = pp[i, j]
+            for k in range(j):
+                acc -= chol[i, k] * chol[j, k]
+            if i == j:
+                chol[i, i] = math.sqrt(acc) if acc > 0.0 else 1e-300
+            else:
+                chol[i, j] = acc / chol[j, j]
+    for c in range(N):  # column c of gᵀ: solve L Lᵀ z = (F pf)[:, c]
+        r0 = f[0, 0] * pf[0, c] + f[0, 1] * pf[1, c] + f[0, 2] * pf[2, c] + f[0, 3] * pf[3, c]
+        r1 = f[1, 1] * pf[1, c] + f[1, 2] * pf[2, c] + f[1, 3] * pf[3, c]
+        r2 = f[2, 2] * pf[2, c] + f[2, 3] * pf[3, c]
+        r3 = pf[3, c]
+        y0 = r0 / chol[0, 0]
+        y1 = (r1 - chol[1, 0] * y0) / chol[1, 1]
+        y2 = (r2 - chol[2, 0] * y0 - chol[2, 1] * y1) / chol[2, 2]
+        y3 = (r3 - chol[3, 0] * y0 - chol[3, 1] * y1 - chol[3, 2] * y2) / chol[3, 3]
+        z3 = y3 / chol[3, 3]
+        z2 = (y2 - chol[3, 2] * z3) / chol[2, 2]
+        z1 = (y1 - chol[2, 1] * z2 - chol[3, 1] * z3) / chol[1, 1]
+        z0 = (y0 - chol[1, 0] * z1 - chol[2, 0] * z2 - chol[3, 0] * z3) / chol[0, 0]
+        g[c, 0], g[c, 1], g[c, 2], g[c, 3] = z0, z1, z2, z3
+
+
+@njit(cache=True)
+def quat_exp_right(q, rv, out):
+    """out = q ⊙ Exp(rv): q turned by the body-frame rotation vector rv."""
+    a = math.sqrt(rv[0] * rv[0] + rv[1] * rv[1] + rv[2] * rv[2])
+    w = math.cos(0.5 * a)
+    k = 0.5 - a * a / 48.0 if a < 1e-4 else math.sin(0.5 * a) / a
+    x, y, z = k * rv[0], k * rv[1], k * rv[2]
+    out[0] = q[0] * w - q[1] * x - q[2] * y - q[3] * z
+    out[1] = q[0] * x + q[1] * w + q[2] * z - q[3] * y
+    out[2] = q[0] * y - q[1] * z + q[2] * w + q[3] * x
+    out[3] = q[0] * z + q[1] * y - q[2] * x + q[3] * w
+    n = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2] + out[3] * out[3])
+    for i in range(4):
+        out[i] /= n
+
+
+@njit(cache=True)
+def quat_log_between(a, b, rv):
+    """rv = Log(ā ⊙ b), the body-frame rotation vector from a to b, whichever sign b has."""
+    w = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    x = a[0] * b[1] - a[1] * b[0] - a[2] * b[3] + a[3] * b[2]
+    y = a[0] * b[2] + a[1] * b[3] - a[2] * b[0] - a[3] * b[1]
+    z = a[0] * b[3] - a[1] * b[2] + a[2] * b[1] - a[3] * b[0]
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    k = 2.0 / w if s < 1e-8 else 2.0 * math.atan2(s, w) / s
+    rv[0], rv[1], rv[2] = k * x, k * y, k * z
