@@ -1,9 +1,11 @@
 """The smoother's backward pass over the lag (RTS) and the estimate it gives, in the regression kernel's row layout.
 
 e = x_smoothed - x_filtered; e_m = 0 at the newest sample m used, and
-e_{j-1} = G_{j-1} (K_j ν_j + e_j); P_s - P_f follows
-ΔP_{j-1} = G_{j-1} (ΔP_j - K_j S_j K_jᵀ) G_{j-1}ᵀ. With frozen gains
-(smoother_kernel) e_k = Σᵢ cᵢ ν_{k+i}, cᵢ = Gⁱ K, tabled once per freeze.
+e_{j-1} = G_{j-1} (K_j ν_j + e_j). With frozen gains (smoother_kernel)
+e_k = Σᵢ cᵢ ν_{k+i}, cᵢ = Gⁱ K, tabled once per freeze. σ is the error
+that white measurement noise alone leaves (as the window method's σ is),
+not the model's posterior P_s, which also counts the process noise that
+smooth motion does not have (and came out 1.2-1.5× the errors' spread).
 """
 
 from __future__ import annotations
@@ -14,8 +16,8 @@ import numpy as np
 from numba import njit
 
 from .regression import OUT_VALID
-from .smoother_kernel import DIAG, DO, DP, GP, I_C_LEN, I_SEG, I_STEADY, I_VAR_LEN, LAM, MP, NU, OF, PF, QF, S_G, S_K, S_VAR
-from .smoother_model import N, quat_exp_right
+from .smoother_kernel import CF, DO, DP, GP, HH, I_C_LEN, I_SEG, I_STEADY, I_VAR_LEN, KG, LAM, NU, OF, PF, QF, S_G, S_K, S_VAR
+from .smoother_model import N, quat_exp_right, transition
 
 
 @njit(cache=True)
@@ -65,33 +67,66 @@ def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
 
 
 @njit(cache=True)
-def _variances(b, k, m, ring, slot_f, slot_i, work):
-    """diag P_s(k) of both chains into slot_f[S_VAR:S_VAR+8]; with frozen gains, once per number of samples ahead."""
+def _variances(b, k, m, ring, slot_f, slot_i, tp, to, work):
+    """diag of the smoothed estimate's error covariance from the measurement noise alone, both chains, into
+    slot_f[S_VAR:S_VAR+8]; with frozen gains, once per number of samples ahead.
+
+    The error is (I + U_k) n_f(k) + ξ_k, n_f the filter's (covariance C_f) and ξ from the noise after k:
+    U_{j-1} = G (U_j A_j - K_j F_j[0]), V_{j-1} = G (V_j + y yᵀ) Gᵀ, y = (I + U_j) K_j, A_j = F_j - K_j F_j[0]."""
     frozen = slot_i[b, I_STEADY] >= m - k + 1
     if frozen and slot_i[b, I_VAR_LEN] == m - k:
         return
     cap = ring.shape[1]
-    dp, tmp = work[13], work[14]
+    u, v, a, w, tmp, f, y = work[2], work[3], work[4], work[5], work[12], work[13], work[14][0]
     for chain in range(2):
-        dp[:] = 0.0
-        g, mm = GP + 16 * chain, MP + 16 * chain
+        u[:] = 0.0
+        v[:] = 0.0
+        g, kc = GP + 16 * chain, KG + 4 * chain
         for j in range(m, k, -1):
             rj, rg = j % cap, (j - 1) % cap
-            for i in range(N):  # tmp = (ΔP_j - K S Kᵀ) Gᵀ
+            transition(ring[b, rj, HH] / (tp if chain == 0 else to), f)
+            for i in range(N):
+                acc = ring[b, rj, kc + i]
+                for c in range(N):
+                    acc += u[i, c] * ring[b, rj, kc + c]
+                    a[i, c] = f[i, c] - ring[b, rj, kc + i] * f[0, c]
+                y[i] = acc
+            for i in range(N):
+                for c in range(N):
+                    tmp[i, c] = v[i, c] + y[i] * y[c]
+            _g_times(b, rg, g, tmp, w, ring)
+            for i in range(N):
                 for c in range(N):
                     acc = 0.0
                     for d in range(N):
-                        acc += (dp[i, d] - ring[b, rj, mm + 4 * i + d]) * ring[b, rg, g + 4 * c + d]
+                        acc += w[i, d] * ring[b, rg, g + 4 * c + d]
+                    v[i, c] = acc
+            for i in range(N):
+                for c in range(N):
+                    acc = -ring[b, rj, kc + i] * f[0, c]
+                    for d in range(N):
+                        acc += u[i, d] * a[d, c]
                     tmp[i, c] = acc
-            for i in range(N):  # ΔP_{j-1} = G tmp
-                for c in range(N):
-                    acc = 0.0
-                    for d in range(N):
-                        acc += ring[b, rg, g + 4 * i + d] * tmp[d, c]
-                    dp[i, c] = acc
+            _g_times(b, rg, g, tmp, u, ring)
+        base = CF + 16 * chain
         for i in range(N):
-            slot_f[b, S_VAR + 4 * chain + i] = ring[b, k % cap, DIAG + 4 * chain + i] + dp[i, i]
+            acc = v[i, i]
+            for c in range(N):
+                for d in range(N):
+                    acc += ((i == c) + u[i, c]) * ring[b, k % cap, base + 4 * c + d] * ((i == d) + u[i, d])
+            slot_f[b, S_VAR + 4 * chain + i] = acc
     slot_i[b, I_VAR_LEN] = m - k if frozen else -1
+
+
+@njit(cache=True)
+def _g_times(b, rg, g, x, out, ring):
+    """out = G x, G the gain stored at ring row rg, column g."""
+    for i in range(N):
+        for c in range(N):
+            acc = 0.0
+            for d in range(N):
+                acc += ring[b, rg, g + 4 * i + d] * x[d, c]
+            out[i, c] = acc
 
 
 @njit(cache=True)
@@ -107,7 +142,7 @@ def estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, row):
         _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work)
     else:
         _back_full(b, k, m, ring, work)
-    _variances(b, k, m, ring, slot_f, slot_i, work)
+    _variances(b, k, m, ring, slot_f, slot_i, tp, to, work)
     rk, rm = k % cap, m % cap
     ep, eo, qs = work[10], work[11], work[8][2]
     quat_exp_right(ring[b, rk, QF:QF + 4], eo[0], qs)

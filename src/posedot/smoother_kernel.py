@@ -25,14 +25,14 @@ from numba import njit
 from .smoother_model import N, predict_cov, quat_exp_right, quat_log_between, smoother_gain, start_cov, transition, update_cov
 
 # per-sample ring columns: filtered position chain (4×3), nominal q, filtered ω α ζ (3×3), the innovations (2×3),
-# the corrections K ν (4×3 each), RTS gains to the next sample (4×4 each), K S Kᵀ (4×4 each), diag P_f (4 each),
-# the noise scales, the pose as given
-PF, QF, OF, NU, DP, DO, GP, MP, DIAG, LAM, RAW = 0, 12, 16, 25, 31, 43, 55, 87, 119, 127, 129
-N_RING = 136
-# per-slot float state: P_f of both chains, the scales' sums, σ² cached, the frozen step, gains, K S Kᵀ, diag P_f,
-# K and S
-S_PF, S_LAM, S_VAR, S_H, S_G, S_M, S_DIAG, S_K, S_S = 0, 32, 36, 44, 45, 77, 109, 117, 125
-N_SLOT_F = 127
+# the corrections K ν (4×3 each), RTS gains to the next sample (4×4 each), K (4 each), the filter's error
+# covariance from the measurement noise alone C_f (4×4 each), the step h, the noise scales, the pose as given
+PF, QF, OF, NU, DP, DO, GP, KG, CF, HH, LAM, RAW = 0, 12, 16, 25, 31, 43, 55, 87, 95, 127, 128, 130
+N_RING = 137
+# per-slot float state: P_f and C_f of both chains, the scales' sums, σ² cached, the frozen step, and the frozen
+# gains G, C_f, K and S
+S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S = 0, 32, 64, 68, 76, 77, 109, 141, 149
+N_SLOT_F = 151
 # per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
 # σ cache's lag (-1: none)
 I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_VAR_LEN = range(7)
@@ -54,11 +54,12 @@ def start_segment(b, j, p, q, ring, slot_f, slot_i, cap):
         ring[b, r, QF + i] = q[i] / nq
     pf = np.empty((N, N))
     start_cov(pf)
+    slot_f[b, S_CF:S_CF + 32] = 0.0
     for chain in range(2):
         for i in range(N):
-            ring[b, r, DIAG + 4 * chain + i] = pf[i, i]
             for k in range(N):
                 slot_f[b, S_PF + 16 * chain + 4 * i + k] = pf[i, k]
+        slot_f[b, S_CF + 16 * chain] = ring[b, r, CF + 16 * chain] = 1.0  # x = z: the noise in state 0 alone
         ring[b, r, LAM + chain] = np.nan
     slot_f[b, S_LAM:S_LAM + 4] = 0.0
     slot_i[b, I_SEG] = j
@@ -74,8 +75,8 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
         transition(h / (tp if chain == 0 else to), work[chain])
     if slot_i[b, I_FROZEN] and abs(h - slot_f[b, S_H]) <= STEADY_REL * slot_f[b, S_H]:
         ring[b, rp, GP:GP + 32] = slot_f[b, S_G:S_G + 32]
-        ring[b, r, MP:MP + 32] = slot_f[b, S_M:S_M + 32]
-        ring[b, r, DIAG:DIAG + 8] = slot_f[b, S_DIAG:S_DIAG + 8]
+        ring[b, r, CF:CF + 32] = slot_f[b, S_CFZ:S_CFZ + 32]
+        ring[b, r, KG:KG + 8] = slot_f[b, S_K:S_K + 8]
         for chain in range(2):
             for i in range(N):
                 work[6][chain, i] = slot_f[b, S_K + 4 * chain + i]
@@ -100,17 +101,15 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
         for i in range(N):
             old = slot_f[b, base + 5 * i]
             converged = converged and abs(pf[i, i] - old) <= STEADY_REL * abs(old)
-            ring[b, r, DIAG + 4 * chain + i] = pf[i, i]
+            ring[b, r, KG + 4 * chain + i] = gain[i]
             for k in range(N):
                 slot_f[b, base + 4 * i + k] = pf[i, k]
-                ring[b, r, MP + 16 * chain + 4 * i + k] = gain[i] * gain[k] * s
+        converged = _noise_cov(b, r, chain, work[chain], gain, ring, slot_f, work) and converged
     if converged and abs(h - slot_f[b, S_H]) <= STEADY_REL * h:  # freeze what this step made
         slot_f[b, S_G:S_G + 32] = ring[b, rp, GP:GP + 32]
-        slot_f[b, S_M:S_M + 32] = ring[b, r, MP:MP + 32]
-        slot_f[b, S_DIAG:S_DIAG + 8] = ring[b, r, DIAG:DIAG + 8]
+        slot_f[b, S_CFZ:S_CFZ + 32] = ring[b, r, CF:CF + 32]
+        slot_f[b, S_K:S_K + 8] = ring[b, r, KG:KG + 8]
         for chain in range(2):
-            for i in range(N):
-                slot_f[b, S_K + 4 * chain + i] = work[6][chain, i]
             slot_f[b, S_S + chain] = work[6][2, chain]
         slot_i[b, I_FROZEN], slot_i[b, I_STEADY], slot_i[b, I_C_LEN], slot_i[b, I_VAR_LEN] = 1, 1, 0, -1
     else:
@@ -119,8 +118,39 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
 
 
 @njit(cache=True)
+def _noise_cov(b, r, chain, f, gain, ring, slot_f, work):
+    """C_f = A C_f Aᵀ + K Kᵀ with A = (I - K H) F: the filter's error from unit white measurement noise alone
+    (the motion taken as known). Stores it at r; returns whether its diagonal stayed within STEADY_REL."""
+    a, c, tmp = work[13], work[14], work[15]
+    base = S_CF + 16 * chain
+    for i in range(N):
+        for k in range(N):
+            a[i, k] = f[i, k] - gain[i] * f[0, k]
+            c[i, k] = slot_f[b, base + 4 * i + k]
+    for i in range(N):
+        for k in range(N):
+            acc = 0.0
+            for m in range(N):
+                acc += a[i, m] * c[m, k]
+            tmp[i, k] = acc
+    steady = True
+    for i in range(N):
+        for k in range(N):
+            acc = gain[i] * gain[k]
+            for m in range(N):
+                acc += tmp[i, m] * a[k, m]
+            if i == k:
+                old = slot_f[b, base + 5 * i]
+                steady = steady and abs(acc - old) <= STEADY_REL * abs(old)
+            ring[b, r, CF + 16 * chain + 4 * i + k] = acc
+    for i in range(16):
+        slot_f[b, base + i] = ring[b, r, CF + 16 * chain + i]
+    return steady
+
+
+@njit(cache=True)
 def _correct(b, r, chain, nu, s, ring, work):
-    """Store ν and K ν; add K ν to the predicted state work[7]; returns ν·ν / (3 S)."""
+    """Store ν and K ν; add K ν to the predicted state work[7]; returns ν·ν / (3 s)."""
     x, gain = work[7], work[6][chain]
     dcol = DP if chain == 0 else DO
     for a in range(3):
@@ -130,6 +160,19 @@ def _correct(b, r, chain, nu, s, ring, work):
             ring[b, r, dcol + 3 * i + a] = d
             x[i, a] += d
     return (nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]) / (3.0 * s)
+
+
+@njit(cache=True)
+def _innovation_var(b, rp, chain, f, ring):
+    """1 + (F C_f Fᵀ)₀₀: the innovation's variance from the measurement noise alone, in its units.
+
+    With it the innovations estimate the noise's variance without the bias that the model's
+    process noise (which smooth motion does not have) would give: E[ν²/S] < 1 there."""
+    acc = 0.0
+    for i in range(N):
+        for k in range(N):
+            acc += f[0, i] * ring[b, rp, CF + 16 * chain + 4 * i + k] * f[0, k]
+    return 1.0 + acc
 
 
 @njit(cache=True)
@@ -144,7 +187,7 @@ def _states(b, r, rp, p, q, ring, work):
                 acc += f[i, k] * ring[b, rp, PF + 3 * k + a]
             x[i, a] = acc
         nu[a] = p[a] - x[0, a]
-    nis_p = _correct(b, r, 0, nu, work[6][2, 0], ring, work)
+    nis_p = _correct(b, r, 0, nu, _innovation_var(b, rp, 0, f, ring), ring, work)
     for i in range(N):
         for a in range(3):
             ring[b, r, PF + 3 * i + a] = x[i, a]
@@ -159,7 +202,7 @@ def _states(b, r, rp, p, q, ring, work):
         phi[a] = x[0, a]
     quat_exp_right(ring[b, rp, QF:QF + 4], phi, q_pred)
     quat_log_between(q_pred, q, nu)
-    nis_o = _correct(b, r, 1, nu, work[6][2, 1], ring, work)
+    nis_o = _correct(b, r, 1, nu, _innovation_var(b, rp, 1, f, ring), ring, work)
     for a in range(3):
         phi[a] = x[0, a] - phi[a]  # the update's rotation alone: q_pred holds the prediction's
     quat_exp_right(q_pred, phi, ring[b, r, QF:QF + 4])
@@ -175,6 +218,7 @@ def forward(b, j, key, p, q, h, ring, slot_f, slot_i, tp, to, tau, work):
     cap = ring.shape[1]
     r, rp = j % cap, (j - 1) % cap
     _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work)
+    ring[b, r, HH] = h
     nis = _states(b, r, rp, p, q, ring, work)
     beta = math.exp(-h / tau)
     informative = j - slot_i[b, I_SEG] >= INFORMATIVE
