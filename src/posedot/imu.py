@@ -15,6 +15,8 @@ STANDARD_GRAVITY = 9.80665
 class ImuReading:
     accel: np.ndarray  # (n, 3) specific force in the IMU frame, m/s^2 (+g on the up axis at rest)
     gyro: np.ndarray  # (n, 3) angular rate in the IMU frame, rad/s
+    t: np.ndarray | None = None  # (n,) each reading's stamp on the IMU's clock: est.t - time_offset (float s or int64 ns)
+    time_offset: float = 0.0  # s: the VirtualImu's, so that writers know whether t is a clock of its own
 
 
 class VirtualImu:
@@ -24,9 +26,15 @@ class VirtualImu:
     orientation: unit quaternion [w, x, y, z] rotating IMU-frame vectors into
         the body frame (identity: IMU axes are the body axes).
     gravity: magnitude of g, m/s^2; world z is up.
+    time_offset: seconds, the offset align.estimate_offset finds for a real IMU: what is
+        added to its stamps to put them on the mocap's clock (one lagging the mocap by
+        4.3 ms has -0.0043). The readings are stamped on that IMU's clock, t - time_offset;
+        their values stay those of the motion at the pose's time (nothing is
+        interpolated), so only the stamps move.
     """
 
-    def __init__(self, lever_arm=(0.0, 0.0, 0.0), orientation=(1.0, 0.0, 0.0, 0.0), gravity: float = STANDARD_GRAVITY):
+    def __init__(self, lever_arm=(0.0, 0.0, 0.0), orientation=(1.0, 0.0, 0.0, 0.0), gravity: float = STANDARD_GRAVITY,
+                 time_offset: float = 0.0):
         lever = np.asarray(lever_arm, dtype=float)
         q = np.asarray(orientation, dtype=float)
         if lever.shape != (3,) or not np.isfinite(lever).all():
@@ -35,18 +43,34 @@ class VirtualImu:
             raise ValueError(f"orientation must be a unit quaternion (w, x, y, z), got {orientation!r}")
         if not (np.isfinite(gravity) and gravity >= 0):
             raise ValueError(f"gravity must be a non-negative number, got {gravity!r}")
+        try:
+            offset = float(time_offset)
+        except (TypeError, ValueError):
+            offset = np.nan
+        if not np.isfinite(offset):
+            raise ValueError(f"time_offset must be a finite number of seconds, got {time_offset!r}")
         self.lever_arm = lever
         self.orientation = q / np.linalg.norm(q)
         self.gravity = float(gravity)
+        self.time_offset = offset
+
+    def stamps(self, t) -> np.ndarray:
+        """Capture times t (float s or int64 ns) on the IMU's clock: t - time_offset, in t's own units."""
+        t = np.asarray(t)
+        if np.issubdtype(t.dtype, np.integer):  # ns stay exact integers: the offset rounded to 1 ns
+            return t.astype(np.int64) - np.int64(round(self.time_offset * 1e9))
+        return t - self.time_offset if self.time_offset else t.copy()
 
     def measure(self, est) -> ImuReading:
-        """Specific force (eq. 47) and angular rate from posedot Estimates, in the IMU frame."""
+        """Specific force (eq. 47) and angular rate from posedot Estimates, in the IMU frame, stamped on the IMU's clock."""
         v, omega, a, alpha = est.v, est.omega, est.a, est.alpha
         g_body = quat.rotate_inverse(est.q, np.broadcast_to([0.0, 0.0, self.gravity], v.shape))
         r = self.lever_arm
         f = a + np.cross(omega, v) + np.cross(alpha, r) + np.cross(omega, np.cross(omega, r)) + g_body
         qi = np.broadcast_to(self.orientation, est.q.shape)
-        return ImuReading(accel=quat.rotate_inverse(qi, f), gyro=quat.rotate_inverse(qi, omega))
+        t = getattr(est, "t", None)  # duck-typed inputs without times (a test's namespace) get no stamps
+        return ImuReading(accel=quat.rotate_inverse(qi, f), gyro=quat.rotate_inverse(qi, omega),
+                          t=None if t is None else self.stamps(t), time_offset=self.time_offset)
 
     def covariances(self, est) -> tuple[np.ndarray, np.ndarray]:
         """(gyro, accel) covariances, (n, 3, 3) each in the IMU frame, of measure()'s readings: first-order
