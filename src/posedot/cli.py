@@ -41,6 +41,26 @@ def _fraction(text: str) -> float:
     return v
 
 
+def _names(n: int, what: str):
+    def parse(text: str):
+        names = tuple(v.strip() for v in text.split(","))
+        if len(names) != n or not all(names):
+            raise argparse.ArgumentTypeError(f"{what} takes {n} comma-separated column names, got {text!r}")
+        return names
+
+    return parse
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if v != v or v in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}")
+    return v
+
+
 def _float_list(text: str) -> list[float]:
     return [_positive(v) for v in text.split(",")]
 
@@ -99,17 +119,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("centered", "causal"), default="centered", help="window placement (default centered)")
     p.add_argument("--imu-lever-arm", type=_floats(3, "--imu-lever-arm"), metavar="X,Y,Z", help="add a virtual IMU at this body-frame position (m)")
     p.add_argument("--imu-orientation", type=_floats(4, "--imu-orientation"), metavar="W,X,Y,Z", help="the virtual IMU's orientation relative to the body")
+    p.add_argument("--imu-time-offset", type=_finite, metavar="S",
+                   help="stamp the virtual IMU's readings on a real IMU's clock, t - S (S as posedot compare prints it: "
+                   "added to the IMU's times; a lag of 4.3 ms is -0.0043); adds a column imu_t (or imu_t_ns)")
     p.add_argument("--on-error", choices=("raise", "skip"), default="raise", help="a malformed row stops the run (raise) or is skipped (skip)")
     p.add_argument("--min-estimated", type=_fraction, default=0.5, metavar="FRACTION",
                    help="exit 3, writing nothing, when fewer of the rows are estimated (default 0.5)")
     p.set_defaults(func=_lazy("posedot.offline", "cmd_estimate"))
 
-    c = sub.add_parser("compare", help="compare omega with a gyroscope recorded in the same file")
-    c.add_argument("input", help="CSV with the pose columns and gyroscope columns (body frame, rad/s)")
+    c = sub.add_parser("compare", help="compare omega with a gyroscope, and the specific force with an accelerometer, recorded in the same file")
+    c.add_argument("input", help="CSV with the pose columns, gyroscope columns (body frame, rad/s) and optionally accelerometer columns")
     _add_input_args(c)
     c.add_argument("--window", type=_float_list, default=[0.02, 0.03, 0.05, 0.1], help="comma-separated windows, s (default 0.02,0.03,0.05,0.1)")
     c.add_argument("--mode", choices=("centered", "causal"), default="centered")
     c.add_argument("--gyro-columns", type=lambda s: tuple(s.split(",")), default=("gx", "gy", "gz"), metavar="GX,GY,GZ")
+    c.add_argument("--accel-columns", type=_names(3, "--accel-columns"), metavar="AX,AY,AZ",
+                   help="the accelerometer's columns (body frame, m/s²), compared with the specific force (eq. 47) "
+                   "(default ax,ay,az, when the file has them)")
     _add_time_alignment(c, "gyroscope")
     c.set_defaults(func=_lazy("posedot.offline", "cmd_compare"))
 

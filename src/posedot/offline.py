@@ -94,7 +94,10 @@ def cmd_estimate(args) -> int:
     check_output(args.output, (".csv", ".mcap", ".db3"))
     imu = None
     if args.imu_lever_arm is not None or args.imu_orientation is not None:
-        imu = VirtualImu(lever_arm=args.imu_lever_arm or (0, 0, 0), orientation=args.imu_orientation or (1, 0, 0, 0))
+        imu = VirtualImu(lever_arm=args.imu_lever_arm or (0, 0, 0), orientation=args.imu_orientation or (1, 0, 0, 0),
+                         time_offset=args.imu_time_offset or 0.0)
+    elif args.imu_time_offset is not None:
+        raise CommandError("--imu-time-offset needs a virtual IMU: give --imu-lever-arm or --imu-orientation")
     table, kept, t, p, q, present = read_for_estimate(args)
     try:
         est = estimate(t, p, q, window=args.window, window_samples=args.window_samples, mode=args.mode, valid=present)
@@ -105,12 +108,13 @@ def cmd_estimate(args) -> int:
         raise CommandError(reason, EXIT_TOO_FEW)
     full = est  # one row per input row already, unless rows were skipped
     if len(kept) < len(table.t_text):
-        full = Estimates.empty(len(table.t_text), est.window, est.mode, window_samples=est.window_samples)
+        full = Estimates.empty(len(table.t_text), est.window, est.mode, t=table.t, window_samples=est.window_samples)
         for name in ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha", "n", "valid"):
             getattr(full, name)[kept] = getattr(est, name)
     if args.output != "-" and Path(args.output).suffix.lower() in (".mcap", ".db3"):
         return _write_bag(args, est, t, imu)
-    write_estimates_csv(sys.stdout if args.output == "-" else args.output, table, full, imu.measure(full) if imu else None)
+    write_estimates_csv(sys.stdout if args.output == "-" else args.output, table, full, imu.measure(full) if imu else None,
+                        imu_time=args.imu_time_offset is not None)
     n = len(table.t_text)
     dropouts = int((~table.present & ~table.skipped).sum())
     where = "standard output" if args.output == "-" else args.output
@@ -140,38 +144,85 @@ def _write_bag(args, est, t, imu) -> int:
     return 0
 
 
+def _file_columns(path) -> set[str]:
+    """The names in a CSV's header line (empty if it cannot be read: the reader then says why)."""
+    import csv
+
+    try:
+        with open(path, newline="") as fh:
+            return {h.strip() for h in next(csv.reader(fh), [])}
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return set()
+
+
+def _lag(args, what: str, secs, est, ours, theirs) -> float:
+    """The offset to add to a sensor's times: --t-offset, or estimated from |ours| against |theirs| (CommandError if it cannot be)."""
+    from .align import estimate_offset
+
+    if args.t_offset != "auto":
+        return float(args.t_offset)
+    offset = estimate_offset(secs[est.valid], ours[est.valid], secs, theirs)
+    if not np.isfinite(offset):
+        raise CommandError(f"{args.input}: cannot estimate the {what}'s time offset (too few samples); give --t-offset", EXIT_TOO_FEW)
+    return offset
+
+
 def cmd_compare(args) -> int:
-    from . import estimate
-    from .align import estimate_offset, interpolate_at
-    from .compare import compare_gyro
+    from . import VirtualImu, estimate
+    from .align import interpolate_at
+    from .compare import compare_accel, compare_gyro
     from .timebase import seconds
 
-    table, kept, t, p, q, present = read_for_estimate(args, extra_columns=args.gyro_columns)
+    accel_columns = args.accel_columns
+    if accel_columns is None:  # the default: compared when the file has them
+        accel_columns = ("ax", "ay", "az") if {"ax", "ay", "az"} <= _file_columns(args.input) else ()
+    table, kept, t, p, q, present = read_for_estimate(args, extra_columns=(*args.gyro_columns, *accel_columns))
     gyro = np.stack([table.extra[c][kept] for c in args.gyro_columns], axis=1)
+    accel = np.stack([table.extra[c][kept] for c in accel_columns], axis=1) if accel_columns else None
     secs = seconds(t)
-    offset, how = (args.t_offset, "as given") if args.t_offset != "auto" else (None, "estimated from |ω| against |gyro|")
-    print(f"{args.input}: omega vs gyroscope ({','.join(args.gyro_columns)}), bias removed as the median difference, segment ends excluded")
-    rows = []
+    rows, offsets = [], {}
     for w in args.window:
         est = estimate(t, p, q, window=w, mode=args.mode, valid=present)
-        if offset is None:  # once, from the first window's ω
-            offset = estimate_offset(secs[est.valid], est.omega[est.valid], secs, gyro)
-            if not np.isfinite(offset):
-                raise CommandError(f"{args.input}: cannot estimate the gyroscope's time offset (too few samples); give --t-offset", EXIT_TOO_FEW)
-        c = compare_gyro(est, interpolate_at(secs + offset, gyro, secs, args.t_max_diff))
+        if not offsets:  # once, from the first window's estimates
+            offsets["gyro"] = _lag(args, "gyroscope", secs, est, est.omega, gyro)
+            if accel is not None:
+                offsets["accel"] = _lag(args, "accelerometer", secs, est, VirtualImu().measure(est).accel, accel)
+        c = compare_gyro(est, interpolate_at(secs + offsets["gyro"], gyro, secs, args.t_max_diff))
         if c.samples == 0:
             raise CommandError(f"{args.input}: no sample could be compared at window {w:g} s (no valid estimate beside a gyroscope reading)",
                                EXIT_TOO_FEW)
-        rows.append((w, c))
+        f = compare_accel(est, interpolate_at(secs + offsets["accel"], accel, secs, args.t_max_diff)) if accel is not None else None
+        rows.append((w, c, f))
+    _print_gyro(args, offsets["gyro"], rows)
+    if accel is not None:
+        _print_accel(args, accel_columns, offsets["accel"], rows)
+    return 0
+
+
+def _print_gyro(args, offset, rows) -> None:
+    how = "as given" if args.t_offset != "auto" else "estimated from |ω| against |gyro|"
+    print(f"{args.input}: omega vs gyroscope ({','.join(args.gyro_columns)}), bias removed as the median difference, segment ends excluded")
     print(f"  gyroscope times shifted by {offset * 1e3:+.2f} ms ({how}; --t-offset S sets it)")
     print(f"  {'window s':>9} {'samples':>8} {'RMS rad/s':>10} {'in ±2σ':>7}   per axis x, y, z          bias x, y, z")
-    for w, c in rows:
+    for w, c, _ in rows:
         axes = ", ".join(f"{v:.3f}" for v in c.rms_axis)
         bias = ", ".join(f"{v:+.4f}" for v in c.bias)
         print(f"  {w:>9g} {c.samples:>8d} {c.rms:>10.3f} {100 * c.coverage:>6.1f}%   {axes:<24}  {bias}")
     print("  in ±2σ: residuals inside twice posedot's σ. σ is the fit's statistical error under white noise, not the error "
           "against an IMU (lag, correlated noise and model bias are not in it): see the README's common mistakes")
-    return 0
+
+
+def _print_accel(args, columns, offset, rows) -> None:
+    how = "as given" if args.t_offset != "auto" else "estimated from |f| against |accel|, apart from the gyroscope's"
+    print(f"{args.input}: specific force (eq. 47) vs accelerometer ({','.join(columns)}), its lever arm and a constant bias "
+          "fitted by least squares per window, segment ends excluded")
+    print(f"  accelerometer times shifted by {offset * 1e3:+.2f} ms ({how}; --t-offset S sets it)")
+    print(f"  {'window s':>9} {'samples':>8} {'RMS m/s²':>10}   per axis x, y, z          lever arm x, y, z (mm)   bias x, y, z")
+    for w, _, f in rows:
+        axes = ", ".join(f"{v:.3f}" for v in f.rms_axis)
+        lever = ", ".join(f"{1e3 * v:+.1f}" for v in f.lever_arm) if np.isfinite(f.lever_arm).all() else "not determined"
+        bias = ", ".join(f"{v:+.3f}" for v in f.bias)
+        print(f"  {w:>9g} {f.samples:>8d} {f.rms:>10.3f}   {axes:<24}  {lever:<23}  {bias}")
 
 
 def cmd_plot(args) -> int:
@@ -186,9 +237,9 @@ def cmd_plot(args) -> int:
         raise CommandError("needs matplotlib: pip install 'posedot[plot]'") from None
     except (OSError, ValueError) as exc:
         raise CommandError(str(exc)) from None
-    for f in list(figures.values())[:1]:  # one offset for the whole reference
-        how = "estimated from |ω| against |gyro|" if f["offset_estimated"] else "as given"
-        print(f"reference times shifted by {f['offset'] * 1e3:+.2f} ms ({how}; --t-offset S sets it)")
+    for title, f in figures.items():  # the accelerometer's offset is estimated apart from the gyroscope's
+        how = f"estimated from {f['offset_from']}" if f["offset_estimated"] else "as given"
+        print(f"reference times shifted by {f['offset'] * 1e3:+.2f} ms for the {title.split(' vs ')[0]} ({how}; --t-offset S sets it)")
     for title, f in figures.items():
         rms = ", ".join(f"{a} {v:.4f}" for a, v in zip("xyz", f["rms"]))
         print(f"{title}: RMS error per axis (median bias removed, {f['samples']} samples): {rms}")

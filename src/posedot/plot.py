@@ -83,6 +83,21 @@ def reference_offset(result: dict, reference: dict, t_offset) -> tuple[float, bo
     return offset, True
 
 
+def accel_offset(result: dict, reference: dict, t_offset) -> tuple[float, bool]:
+    """The offset for the reference's accelerometer: t_offset as given, or with "auto" its own, from |f|
+    (the virtual IMU's specific force) against |accel|: an IMU's accelerometer and gyroscope can lag differently."""
+    from .align import estimate_offset
+
+    if t_offset != "auto":
+        return float(t_offset), False
+    ok = result["valid"] > 0
+    f = np.stack([result[f"imu_accel_{c}"] for c in AXES], axis=1)
+    offset = estimate_offset(result["_t"][ok], f[ok], reference["_t"], np.stack([reference[f"a{c}"] for c in AXES], axis=1))
+    if not np.isfinite(offset):
+        raise ValueError("cannot estimate the reference accelerometer's time offset: too few samples overlap in time (give --t-offset)")
+    return offset, True
+
+
 def plot(result_path, output_path, reference_path=None, t_offset="auto", t_max_diff: float = 0.01) -> dict:
     """Draw the figure into output_path; return the RMS figures printed with a reference (empty without).
 
@@ -113,7 +128,7 @@ def draw(result_path, reference_path=None, t_offset="auto", t_max_diff: float = 
         if missing:
             raise ValueError(f"{result_path}: not a posedot estimate file (no {', '.join(missing)})")
     res.setdefault("valid", np.ones_like(res["_t"]))
-    ref, offset = None, 0.0
+    ref, offset, estimated = None, 0.0, False
     if reference_path is not None:
         ref = _read_columns(reference_path)
         ref["_t"] = _time(ref, reference_path)
@@ -122,9 +137,10 @@ def draw(result_path, reference_path=None, t_offset="auto", t_max_diff: float = 
     extra = []
     if ref is not None:
         if all(f"g{c}" in ref for c in AXES):
-            extra.append(("omega", "g", "gyroscope vs ω", "rad/s"))
+            extra.append(("omega", "g", "gyroscope vs ω", "rad/s", offset, estimated, "|ω| against |gyro|"))
         if all(f"a{c}" in ref for c in AXES) and all(f"imu_accel_{c}" in res for c in AXES):
-            extra.append(("imu_accel", "a", "accelerometer vs virtual IMU specific force", "m/s²"))
+            extra.append(("imu_accel", "a", "accelerometer vs virtual IMU specific force", "m/s²",
+                          *accel_offset(res, ref, t_offset), "|f| against |accel|"))
     t0 = np.nanmin(res["_t"])
     t = res["_t"] - t0
     valid = res["valid"] > 0
@@ -142,11 +158,11 @@ def draw(result_path, reference_path=None, t_offset="auto", t_max_diff: float = 
         ax.legend(loc="upper right", ncols=3, fontsize=8)
         ax.grid(alpha=0.3)
     figures = {}
-    for ax, (ours, theirs, title, unit) in zip(axes[len(panels) :], extra):
+    for ax, (ours, theirs, title, unit, offset, estimated, how) in zip(axes[len(panels) :], extra):
         rms, n, rows, theirs_there = rms_against(res, ref, ours, theirs, offset, t_max_diff)
         if n == 0:
             raise ValueError(f"{reference_path}: no reference sample within --t-max-diff {t_max_diff:g} s of a valid estimate")
-        figures[title] = {"rms": rms, "samples": n, "offset": offset, "offset_estimated": estimated}
+        figures[title] = {"rms": rms, "samples": n, "offset": offset, "offset_estimated": estimated, "offset_from": how}
         for k, (c, color) in enumerate(zip(AXES, COLORS)):
             ax.plot(t[rows], theirs_there[:, k], color=color, lw=2.2, alpha=0.3, label=f"IMU {c}")
             ax.plot(t[rows], res[f"{ours}_{c}"][rows], color=color, lw=0.7, label=f"posedot {c}")

@@ -4,7 +4,8 @@ The same messages as the service's ROS 2 output (docs/ros2.md): twist v, ω and 
 Rᵀ·a_world = a + ω × v, α in the body frame; Odometry with the measured pose in the world frame
 and the twist in the body frame, its covariance diag(σ_v², σ_ω²); Imu with the specific force,
 rate and covariances of posedot.VirtualImu. Each message is stamped, in its header and in the
-bag, with its pose's capture time. Only valid estimates are written.
+bag, with its pose's capture time, the Imu on the IMU's clock (that time less the
+VirtualImu's time_offset). Only valid estimates are written.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ def write_estimates_bag(output: str, est, t_ns: np.ndarray, body: str, world_fra
     ros_accel = est.a + np.cross(est.omega, est.v)
     reading = imu.measure(est) if imu is not None else None
     covs = imu.covariances(est) if imu is not None else None
+    imu_ns = imu.stamps(t_ns) if imu is not None else None
     vec = lambda v: T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))  # noqa: E731
     quat = lambda q: T["geometry_msgs/msg/Quaternion"](x=float(q[1]), y=float(q[2]), z=float(q[3]), w=float(q[0]))  # noqa: E731
     count = 0
@@ -67,12 +69,12 @@ def write_estimates_bag(output: str, est, t_ns: np.ndarray, body: str, world_fra
             }
             if imu is not None:
                 messages["imu"] = T["sensor_msgs/msg/Imu"](
-                    header=header(f"{body}_imu"), orientation=quat(multiply(est.q[i], imu.orientation)),
+                    header=header(f"{body}_imu", *divmod(int(imu_ns[i]), 1_000_000_000)), orientation=quat(multiply(est.q[i], imu.orientation)),
                     orientation_covariance=np.zeros(9), angular_velocity=vec(reading.gyro[i]),
                     angular_velocity_covariance=_known(covs[0][i]).reshape(9), linear_acceleration=vec(reading.accel[i]),
                     linear_acceleration_covariance=_known(covs[1][i]).reshape(9))
             for k, msg in messages.items():
-                bag.write(conns[k], stamp, ts.serialize_cdr(msg, topics[k]))
+                bag.write(conns[k], int(imu_ns[i]) if k == "imu" else stamp, ts.serialize_cdr(msg, topics[k]))
                 count += 1
     return count
 

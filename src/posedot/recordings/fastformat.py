@@ -116,8 +116,9 @@ def _put_floats(out, at, row, digits, pairs):
 
 
 @njit(cache=True, nogil=True)
-def _rows(lead, lead_at, ints, floats, out, pairs):
-    """Row r: lead[lead_at[r]:lead_at[r+1] - 1], then its ints and floats, comma-separated, then a newline."""
+def _rows(lead, lead_at, ints, floats, tail, tail_at, with_tail, out, pairs):
+    """Row r: lead[lead_at[r]:lead_at[r+1] - 1], then its ints and floats, then (with_tail) its tail text,
+    comma-separated, then a newline."""
     at = 0
     digits = np.empty(10, np.uint8)
     for r in range(floats.shape[0]):
@@ -133,31 +134,45 @@ def _rows(lead, lead_at, ints, floats, out, pairs):
             else:
                 at = _put_int(out, at + 1, v)
         at = _put_floats(out, at, floats[r], digits, pairs)
+        if with_tail:
+            out[at] = 44
+            at += 1
+            for k in range(tail_at[r], tail_at[r + 1] - 1):
+                out[at] = tail[k]
+                at += 1
         out[at] = 10
         at += 1
     return at
 
 
-def format_rows(lead: list[str], ints: np.ndarray, floats: np.ndarray) -> bytes:
-    """The CSV lines of rows: lead[r] as written, then ints[r] and floats[r] (%.10g), comma-separated."""
-    joined = "\n".join(lead).encode()  # one encode; the separators mark where each lead ends
-    if joined.count(b"\n") != max(len(lead) - 1, 0) or b"\r" in joined:  # a time text holding a line break (a quoted CSV field)
-        joined = "\n".join(s.replace("\r", " ").replace("\n", " ") for s in lead).encode()
-    lead_bytes = np.frombuffer(joined, np.uint8)
-    lead_at = np.zeros(len(lead) + 1, np.int64)
-    if lead:
-        lead_at[1:-1] = np.flatnonzero(lead_bytes == 10) + 1
-        lead_at[-1] = len(lead_bytes) + 1
-    lead_bytes = np.append(lead_bytes, np.uint8(10))
+def _texts(texts: list[str]):
+    """Texts as one byte array, each ended by a newline, and where each starts: (bytes, at), len(at) = len(texts) + 1."""
+    joined = "\n".join(texts).encode()  # one encode; the separators mark where each text ends
+    if joined.count(b"\n") != max(len(texts) - 1, 0) or b"\r" in joined:  # a time text holding a line break (a quoted CSV field)
+        joined = "\n".join(s.replace("\r", " ").replace("\n", " ") for s in texts).encode()
+    data = np.frombuffer(joined, np.uint8)
+    at = np.zeros(len(texts) + 1, np.int64)
+    if texts:
+        at[1:-1] = np.flatnonzero(data == 10) + 1
+        at[-1] = len(data) + 1
+    return np.append(data, np.uint8(10)), at
+
+
+def format_rows(lead: list[str], ints: np.ndarray, floats: np.ndarray, tail: list[str] | None = None) -> bytes:
+    """The CSV lines of rows: lead[r] as written, then ints[r] and floats[r] (%.10g), then tail[r] as written
+    if given, comma-separated."""
+    lead_bytes, lead_at = _texts(lead)
+    tail_bytes, tail_at = _texts(tail if tail is not None else [])
     ints = np.ascontiguousarray(ints, np.int64)
     floats = np.ascontiguousarray(floats, np.float64)
-    size = int(lead_at[-1]) + len(floats) * (1 + 21 * ints.shape[1] + (1 + _MAX_NUMBER) * floats.shape[1]) + _SLACK
+    size = int(lead_at[-1]) + int(tail_at[-1]) + len(floats) * (2 + 21 * ints.shape[1] + (1 + _MAX_NUMBER) * floats.shape[1]) + _SLACK
     out = np.empty(size, np.uint8)
-    end = _rows(lead_bytes, lead_at, ints, floats, out, _PAIRS)
+    end = _rows(lead_bytes, lead_at, ints, floats, tail_bytes, tail_at, tail is not None, out, _PAIRS)
     return out[:end].tobytes()
 
 
-def format_rows_parallel(lead: list[str], ints: np.ndarray, floats: np.ndarray, pool) -> list:
+def format_rows_parallel(lead: list[str], ints: np.ndarray, floats: np.ndarray, pool, tail: list[str] | None = None) -> list:
     """format_rows in halves on a thread pool (the compiled loop releases the GIL): [future bytes, ...] in order."""
     half = (len(floats) + 1) // 2
-    return [pool.submit(format_rows, lead[a:b], ints[a:b], floats[a:b]) for a, b in ((0, half), (half, len(floats)))]
+    return [pool.submit(format_rows, lead[a:b], ints[a:b], floats[a:b], None if tail is None else tail[a:b])
+            for a, b in ((0, half), (half, len(floats)))]

@@ -15,7 +15,8 @@ from .fastformat import format_rows_parallel
 from .table import PoseTable, progress
 
 
-def output_columns(time_column: str, with_imu: bool) -> list[str]:
+def output_columns(time_column: str, with_imu: bool, imu_time: str | None = None) -> list[str]:
+    """The CSV's header; imu_time ("imu_t", "imu_t_ns"), if given, names a last column: the IMU-clock stamps."""
     cols = [time_column, "valid", "n"]
     for name in ("v", "omega", "a", "alpha", "v_world", "a_world"):
         cols += [f"{name}_{c}" for c in "xyz"]
@@ -23,11 +24,25 @@ def output_columns(time_column: str, with_imu: bool) -> list[str]:
         cols += [f"sigma_{name}_{c}" for c in "xyz"]
     if with_imu:
         cols += [f"imu_accel_{c}" for c in "xyz"] + [f"imu_gyro_{c}" for c in "xyz"]
+    if imu_time:
+        cols.append(imu_time)
     return cols
 
 
-def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading | None = None) -> None:
-    """One row per input row: time as written, valid, n, the estimates, sigma, and the IMU if given.
+def imu_time_texts(table: PoseTable, imu: ImuReading) -> tuple[str, list[str]]:
+    """(column name, texts) of the readings' IMU-clock stamps: every digit of them (repr of float s, or int ns),
+    nan where the row was skipped and has no time."""
+    ns = np.issubdtype(imu.t.dtype, np.integer)
+    fmt = str if ns else repr
+    texts = [fmt(v) for v in imu.t.tolist()]
+    for k in np.flatnonzero(table.skipped).tolist():
+        texts[k] = "nan"
+    return ("imu_t_ns" if ns else "imu_t"), texts
+
+
+def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading | None = None, imu_time: bool = False) -> None:
+    """One row per input row: time as written, valid, n, the estimates, sigma, and the IMU if given;
+    with imu_time also the IMU's stamps (imu.t) in a last column, imu_t (s) or imu_t_ns.
 
     path is a file name or an open text stream (sys.stdout).
     """
@@ -35,7 +50,8 @@ def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading 
     blocks += [getattr(est, "sigma_" + k) for k in ("v", "omega", "a", "alpha")]
     if imu is not None:
         blocks += [imu.accel, imu.gyro]
-    header = ",".join(output_columns(table.time_name, imu is not None))
+    tail_name, tail = imu_time_texts(table, imu) if imu is not None and imu_time else (None, None)
+    header = ",".join(output_columns(table.time_name, imu is not None, tail_name))
     ints = np.stack([est.valid.astype(np.int64), est.n.astype(np.int64)], axis=1)
     n, chunk = len(ints), 100_000  # rows formatted at once: ~40 MB of text
     to_stream = hasattr(path, "write")  # a text stream such as sys.stdout: written to, not closed
@@ -48,7 +64,8 @@ def write_estimates_csv(path, table: PoseTable, est: Estimates, imu: ImuReading 
         for a in range(0, n + chunk, chunk):
             if a < n:
                 floats = np.concatenate([b[a : a + chunk] for b in blocks], axis=1)
-                pending.append(format_rows_parallel(table.t_text[a : a + chunk], ints[a : a + chunk], floats, pool))
+                pending.append(format_rows_parallel(table.t_text[a : a + chunk], ints[a : a + chunk], floats, pool,
+                                                    None if tail is None else tail[a : a + chunk]))
             if len(pending) > 1 or (a >= n and pending):
                 for part in pending.popleft():
                     write(part.result())
