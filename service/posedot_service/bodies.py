@@ -207,7 +207,7 @@ class Bodies:
             self._log.warning("bodies", "max_bodies", f"new body {body!r} rejected: max_bodies={s.history.max_bodies} reached")
             return None
         imu_cfg = s.imu.get(body, s.imu.get("*"))
-        imu = posedot.VirtualImu(imu_cfg.lever_arm, imu_cfg.orientation, imu_cfg.gravity) if imu_cfg else None
+        imu = posedot.VirtualImu(imu_cfg.lever_arm, imu_cfg.orientation, imu_cfg.gravity, imu_cfg.time_offset) if imu_cfg else None
         slot = self._free.pop(0) if self._free else len(self.by_slot)
         track = Track(body, slot, imu, None, body_entry(body))
         self._rate_t0[slot] = time.monotonic()

@@ -15,7 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, NonNegativeFloat, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, NonNegativeFloat, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 from pydantic_settings import EnvSettingsSource
 from pydantic_settings import SettingsError as SourceError
 
@@ -130,6 +130,9 @@ class ImuSettings(_Section):
     lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     orientation: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     gravity: PositiveFloat = 9.80665
+    # s: a real IMU's offset as posedot compare prints it (added to its stamps to reach the mocap's clock);
+    # the readings are then stamped t - time_offset, their values unchanged
+    time_offset: FiniteFloat = 0.0
 
 
 class OutputSettings(_Section):

@@ -99,7 +99,8 @@ class Ros2Output:
                 reading = track.imu.measure(one)
                 gyro_cov, accel_cov = track.imu.covariances(one)
                 q_imu = posedot.quaternion.multiply(est.q[i], track.imu.orientation)
-                messages.append((ros2.IMU, ros2.encode_imu(t_ns, f"{frame}_imu", q_imu, reading.gyro[0], reading.accel[0],
+                imu_ns = int(track.imu.stamps(np.array([t_ns]))[0])  # on the IMU's clock: t_ns less time_offset, to the ns
+                messages.append((ros2.IMU, ros2.encode_imu(imu_ns, f"{frame}_imu", q_imu, reading.gyro[0], reading.accel[0],
                                                            gyro_cov[0], accel_cov[0], self._orientation_cov)))
             for msgtype, payload in messages:
                 entry = track.ros[msgtype]

@@ -119,14 +119,17 @@ def write_messages(messages: list[dict], fmt: str, out=sys.stdout) -> None:
         return
     tcol = "t_ns" if "t_ns" in messages[0] else "t"
     with_imu = "imu" in messages[0]
+    imu_time = with_imu and tcol in messages[0]["imu"]  # an IMU on a clock of its own ([imu.<body>] time_offset)
     w = csv.writer(out, lineterminator="\n")
-    w.writerow(["body", *output_columns(tcol, with_imu)])
+    w.writerow(["body", *output_columns(tcol, with_imu, f"imu_{tcol}" if imu_time else None)])
     for m in messages:
         row = [m["body"], m[tcol], int(m["valid"]), m["n"]]
         for name in ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha"):
             row += [_num(x) for x in m[name]]
         if with_imu:
             row += [_num(x) for x in m["imu"]["accel"]] + [_num(x) for x in m["imu"]["gyro"]]
+        if imu_time:
+            row.append(repr(m["imu"][tcol]))  # every digit, as the time column
         w.writerow(row)
 
 

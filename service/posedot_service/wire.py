@@ -27,6 +27,10 @@ JSON = "application/json"
 class ImuMessage(BaseModel):
     accel: list[float]
     gyro: list[float]
+    # the reading's stamp on the IMU's clock (the state's time less [imu.<body>] time_offset), in the
+    # state's own time key (t: s, t_ns: ns); present only where time_offset is not 0
+    t: float | None = None
+    t_ns: int | None = None
 
 
 class StateMessage(BaseModel):
@@ -175,6 +179,11 @@ def decode_frame(obj: Any) -> tuple[Any, list[tuple]]:
 _STATE_FIELDS = ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha")
 
 
+def _imu_stamped(imu) -> bool:
+    """Whether the imu block carries its own stamp: a reading on a clock offset from the mocap's."""
+    return imu is not None and imu.time_offset != 0
+
+
 def state_dicts(body: str, est, imu=None, json_safe: bool = False, seq=None) -> list[dict]:
     """Every row of Estimates as a state message (NaN becomes null when json_safe); seq[k], if given, is row k's."""
     cols = [getattr(est, f) for f in _STATE_FIELDS]
@@ -186,6 +195,7 @@ def state_dicts(body: str, est, imu=None, json_safe: bool = False, seq=None) -> 
     names = list(_STATE_FIELDS)
     tkey = "t_ns" if est.t.dtype.kind in "iu" else "t"
     ts, ns, valid = est.t.tolist(), est.n.tolist(), est.valid.tolist()
+    imu_ts = imu.t.tolist() if _imu_stamped(imu) else None
     out = []
     for i, row in enumerate(table):
         if json_safe:
@@ -201,6 +211,8 @@ def state_dicts(body: str, est, imu=None, json_safe: bool = False, seq=None) -> 
         msg["mode"] = est.mode
         if imu is not None:
             msg["imu"] = {"accel": row[edges[-3] : edges[-2]], "gyro": row[edges[-2] : edges[-1]]}
+            if imu_ts is not None:
+                msg["imu"][tkey] = imu_ts[i]
         msg["body"] = body
         out.append(msg)
     return out
@@ -228,13 +240,14 @@ def body_entry(body: str) -> bytes:
     return _key("body") + _str(body)
 
 
-def _layout(ns: bool, mode: str, with_imu: bool, with_seq: bool = False):
+def _layout(ns: bool, mode: str, with_imu: bool, with_seq: bool = False, imu_stamped: bool = False):
     """A state message's bytes, less its last entry (body), with blanks for the numbers.
 
     Returns (template, float offsets, int offsets, valid offset). The body
-    comes last so that every body shares one layout.
+    comes last so that every body shares one layout. imu_stamped: the imu
+    block ends with its own time (t or t_ns, as the state's).
     """
-    key = (ns, mode, with_imu, with_seq)
+    key = (ns, mode, with_imu, with_seq, imu_stamped)
     if key in _LAYOUTS:
         return _LAYOUTS[key]
     parts: list[bytes] = []
@@ -279,11 +292,14 @@ def _layout(ns: bool, mode: str, with_imu: bool, with_seq: bool = False):
     add_float()
     add(_key("mode") + _str(mode))
     if with_imu:
-        add(_key("imu") + b"\x82")
+        add(_key("imu") + (b"\x83" if imu_stamped else b"\x82"))
         for name in ("accel", "gyro"):
             add(_key(name) + b"\x93")
             for _ in range(3):
                 add_float()
+        if imu_stamped:
+            add(_key("t_ns" if ns else "t"))
+            add_int() if ns else add_float()
     out = (np.frombuffer(b"".join(parts), dtype=np.uint8), np.array(floats, np.int64), np.array(ints, np.int64), valid_at)
     _LAYOUTS[key] = out
     return out
@@ -293,14 +309,18 @@ def _layout(ns: bool, mode: str, with_imu: bool, with_seq: bool = False):
 def _state_numbers(est, imu, seq):
     m = len(est)
     ns = est.t.dtype.kind in "iu"
-    layout = _layout(ns, est.mode, imu is not None, seq is not None)
+    stamped = _imu_stamped(imu)
+    layout = _layout(ns, est.mode, imu is not None, seq is not None, stamped)
     cols = [] if ns else [est.t[:, None].astype(np.float64)]
     cols += [getattr(est, f) for f in _STATE_FIELDS]
     cols.append(np.full((m, 1), est.window))
     if imu is not None:
         cols += [imu.accel, imu.gyro]
+    if stamped and not ns:
+        cols.append(imu.t[:, None].astype(np.float64))
     floats = np.concatenate(cols, axis=1)
-    ints = np.stack(([est.t] if ns else []) + [est.n] + ([] if seq is None else [np.asarray(seq, np.int64)]), axis=1)
+    ints = ([est.t] if ns else []) + [est.n] + ([] if seq is None else [np.asarray(seq, np.int64)])
+    ints = np.stack(ints + ([imu.t] if stamped and ns else []), axis=1)
     return layout, floats, ints
 
 
