@@ -100,6 +100,37 @@ def _add_time_alignment(p, what: str) -> None:
                    help=f"the {what} is interpolated at the estimates' times where its nearest sample is within S (default 0.01)")
 
 
+def _add_method_args(p, several: bool = False) -> None:
+    """--method and the smoother's --lag and --smoothing."""
+    if several:
+        p.add_argument("--method", type=_methods, default=["window"], metavar="window,smoother",
+                       help="the methods to compare: the paper's window (one row per --window) and/or the smoother")
+    else:
+        p.add_argument("--method", choices=("window", "smoother"), default="window",
+                       help="the paper's sliding window (default) or the fixed-lag smoother")
+    p.add_argument("--lag", type=_non_negative, metavar="S", help="smoother: seconds of poses after each one that it uses (default 0.06)")
+    p.add_argument("--smoothing", type=_floats(2, "--smoothing"), metavar="TP,TO",
+                   help="smoother: the time scales of position and orientation, s (default 0.012,0.007)")
+
+
+def _methods(text: str) -> list[str]:
+    names = text.split(",")
+    for n in names:
+        if n not in ("window", "smoother"):
+            raise argparse.ArgumentTypeError(f"expected window and/or smoother, comma-separated, got {n!r}")
+    return names
+
+
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = -1.0
+    if not (v >= 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="posedot", description="Body-frame velocities and accelerations from motion-capture poses.")
     parser.add_argument("--version", action="version", version=_version())
@@ -116,7 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     win.add_argument("--window", type=_positive, help="regression window Δt in seconds (default 0.1)")
     win.add_argument("--window-samples", type=int, metavar="N",
                      help="instead of --window: N samples (odd when centered), for uniformly sampled data")
-    p.add_argument("--mode", choices=("centered", "causal"), default="centered", help="window placement (default centered)")
+    p.add_argument("--mode", choices=("centered", "causal"), default="centered",
+                   help="window placement (default centered); with the smoother, causal is lag 0 (the filter alone)")
+    _add_method_args(p)
     p.add_argument("--imu-lever-arm", type=_floats(3, "--imu-lever-arm"), metavar="X,Y,Z", help="add a virtual IMU at this body-frame position (m)")
     p.add_argument("--imu-orientation", type=_floats(4, "--imu-orientation"), metavar="W,X,Y,Z", help="the virtual IMU's orientation relative to the body")
     p.add_argument("--imu-time-offset", type=_finite, metavar="S",
@@ -132,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_input_args(c)
     c.add_argument("--window", type=_float_list, default=[0.02, 0.03, 0.05, 0.1], help="comma-separated windows, s (default 0.02,0.03,0.05,0.1)")
     c.add_argument("--mode", choices=("centered", "causal"), default="centered")
+    _add_method_args(c, several=True)
     c.add_argument("--gyro-columns", type=lambda s: tuple(s.split(",")), default=("gx", "gy", "gz"), metavar="GX,GY,GZ")
     c.add_argument("--accel-columns", type=_names(3, "--accel-columns"), metavar="AX,AY,AZ",
                    help="the accelerometer's columns (body frame, m/s²), compared with the specific force (eq. 47) "

@@ -8,6 +8,7 @@ import numpy as np
 
 from .batch import Estimates
 from .imu import STANDARD_GRAVITY, VirtualImu, _skew
+from .smoother import default_max_gap
 from .timebase import seconds
 
 
@@ -22,10 +23,13 @@ class GyroComparison:
 
 
 def interior(est: Estimates, max_gap: float | None = None) -> np.ndarray:
-    """Valid estimates whose centred window is not cut by a segment end (dropout, gap, file end)."""
+    """Valid estimates whose centred window is not cut by a segment end (dropout, gap, file end); for the
+    smoother, those at least its lag (and 0.05 s) from one, where it has settled and sees its whole lag."""
     t = seconds(est.t)
     present = np.isfinite(est.q).all(axis=1)
-    max_gap = est.window if max_gap is None else max_gap
+    smoother = est.method == "smoother"
+    if max_gap is None:
+        max_gap = default_max_gap(est.window) if smoother else est.window
     n = len(t)
     brk = np.zeros(n, dtype=bool)
     brk[0] = True
@@ -35,7 +39,7 @@ def interior(est: Estimates, max_gap: float | None = None) -> np.ndarray:
     last = np.full(seg[-1] + 1, -np.inf)
     np.minimum.at(first, seg[present], t[present])
     np.maximum.at(last, seg[present], t[present])
-    half = est.window / 2
+    half = max(est.window, 0.05) if smoother else est.window / 2
     return est.valid & (t - first[seg] >= half) & (last[seg] - t >= half)
 
 

@@ -67,17 +67,19 @@ def too_few(args, table, est, present) -> str | None:
     if n and done >= args.min_estimated * n and done > 0:
         return None
     skipped, dropouts = int(table.skipped.sum()), int((~table.present & ~table.skipped).sum())
-    short = int((present & (est.n < 3)).sum())
-    degenerate = int((present & (est.n >= 3) & ~est.valid).sum())
+    least = 5 if est.method == "smoother" else 3
+    short = int((present & (est.n < least)).sum())
+    degenerate = int((present & (est.n >= least) & ~est.valid).sum())
+    where = "in their segment" if est.method == "smoother" else "in their window"
     why = [f"{k} {what}" for k, what in ((skipped, "skipped as malformed"), (dropouts, "dropouts"),
-                                          (short, "with fewer than 3 samples in their window"), (degenerate, "with a degenerate window"))
+                                          (short, f"with fewer than {least} samples {where}"), (degenerate, "with a degenerate window"))
            if k]
     msg = f"{args.input}: {done} of {n} rows estimated, under --min-estimated {args.min_estimated:g}"
     msg += f" ({'; '.join(why)})" if why else ""
     period = median_period(est.t, present)
     if period > 0:
         msg += f". The median rate is {1 / period:.4g} Hz ({period:.3g} s a sample)"
-        if short and args.window_samples is None:
+        if short and args.window_samples is None and est.method == "window":
             best = smallest_window(est.t, present, args.mode)
             used = est.window
             msg += f"; a window of {used:g} s holds too few" + (f"; the smallest that estimates most rows is {best:g} s: try --window {best:g}"
@@ -100,7 +102,7 @@ def cmd_estimate(args) -> int:
         raise CommandError("--imu-time-offset needs a virtual IMU: give --imu-lever-arm or --imu-orientation")
     table, kept, t, p, q, present = read_for_estimate(args)
     try:
-        est = estimate(t, p, q, window=args.window, window_samples=args.window_samples, mode=args.mode, valid=present)
+        est = estimate(t, p, q, mode=args.mode, valid=present, **method_settings(args, args.method, args.window))
     except ValueError as exc:
         raise CommandError(str(exc)) from None
     reason = too_few(args, table, est, present)
@@ -108,7 +110,8 @@ def cmd_estimate(args) -> int:
         raise CommandError(reason, EXIT_TOO_FEW)
     full = est  # one row per input row already, unless rows were skipped
     if len(kept) < len(table.t_text):
-        full = Estimates.empty(len(table.t_text), est.window, est.mode, t=table.t, window_samples=est.window_samples)
+        full = Estimates.empty(len(table.t_text), est.window, est.mode, t=table.t, window_samples=est.window_samples,
+                               method=est.method)
         for name in ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha", "n", "valid"):
             getattr(full, name)[kept] = getattr(est, name)
     if args.output != "-" and Path(args.output).suffix.lower() in (".mcap", ".db3"):
@@ -155,6 +158,18 @@ def _file_columns(path) -> set[str]:
         return set()
 
 
+def method_settings(args, method: str, window) -> dict:
+    """estimate()'s keywords for a method; --lag and --smoothing belong to the smoother alone."""
+    window_samples = getattr(args, "window_samples", None)
+    if method == "smoother":
+        if window is not None or window_samples is not None:
+            raise CommandError("--method smoother takes --lag and --smoothing, not --window or --window-samples")
+        return {"method": "smoother", "lag": args.lag, "smoothing": args.smoothing}
+    if args.lag is not None or args.smoothing is not None:
+        raise CommandError("--lag and --smoothing apply to --method smoother")
+    return {"window": window, "window_samples": window_samples}
+
+
 def _lag(args, what: str, secs, est, ours, theirs) -> float:
     """The offset to add to a sensor's times: --t-offset, or estimated from |ours| against |theirs| (CommandError if it cannot be)."""
     from .align import estimate_offset
@@ -181,15 +196,23 @@ def cmd_compare(args) -> int:
     accel = np.stack([table.extra[c][kept] for c in accel_columns], axis=1) if accel_columns else None
     secs = seconds(t)
     rows, offsets = [], {}
-    for w in args.window:
-        est = estimate(t, p, q, window=w, mode=args.mode, valid=present)
+    if "smoother" not in args.method and (args.lag is not None or args.smoothing is not None):
+        raise CommandError("--lag and --smoothing apply to --method smoother")
+    runs = [(f"{w:g}", {"window": w}) for w in args.window] if "window" in args.method else []
+    if "smoother" in args.method:
+        runs.append(("smoother", {"method": "smoother", "lag": args.lag, "smoothing": args.smoothing}))
+    for w, settings in runs:
+        try:
+            est = estimate(t, p, q, mode=args.mode, valid=present, **settings)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
         if not offsets:  # once, from the first window's estimates
             offsets["gyro"] = _lag(args, "gyroscope", secs, est, est.omega, gyro)
             if accel is not None:
                 offsets["accel"] = _lag(args, "accelerometer", secs, est, VirtualImu().measure(est).accel, accel)
         c = compare_gyro(est, interpolate_at(secs + offsets["gyro"], gyro, secs, args.t_max_diff))
         if c.samples == 0:
-            raise CommandError(f"{args.input}: no sample could be compared at window {w:g} s (no valid estimate beside a gyroscope reading)",
+            raise CommandError(f"{args.input}: no sample could be compared at window {w} (no valid estimate beside a gyroscope reading)",
                                EXIT_TOO_FEW)
         f = compare_accel(est, interpolate_at(secs + offsets["accel"], accel, secs, args.t_max_diff)) if accel is not None else None
         rows.append((w, c, f))
@@ -207,7 +230,7 @@ def _print_gyro(args, offset, rows) -> None:
     for w, c, _ in rows:
         axes = ", ".join(f"{v:.3f}" for v in c.rms_axis)
         bias = ", ".join(f"{v:+.4f}" for v in c.bias)
-        print(f"  {w:>9g} {c.samples:>8d} {c.rms:>10.3f} {100 * c.coverage:>6.1f}%   {axes:<24}  {bias}")
+        print(f"  {w:>9} {c.samples:>8d} {c.rms:>10.3f} {100 * c.coverage:>6.1f}%   {axes:<24}  {bias}")
     print("  in ±2σ: residuals inside twice posedot's σ. σ is the fit's statistical error under white noise, not the error "
           "against an IMU (lag, correlated noise and model bias are not in it): see the README's common mistakes")
 
@@ -222,7 +245,7 @@ def _print_accel(args, columns, offset, rows) -> None:
         axes = ", ".join(f"{v:.3f}" for v in f.rms_axis)
         lever = ", ".join(f"{1e3 * v:+.1f}" for v in f.lever_arm) if np.isfinite(f.lever_arm).all() else "not determined"
         bias = ", ".join(f"{v:+.3f}" for v in f.bias)
-        print(f"  {w:>9g} {f.samples:>8d} {f.rms:>10.3f}   {axes:<24}  {lever:<23}  {bias}")
+        print(f"  {w:>9} {f.samples:>8d} {f.rms:>10.3f}   {axes:<24}  {lever:<23}  {bias}")
 
 
 def cmd_plot(args) -> int:

@@ -52,13 +52,18 @@ class Smoothing:
         for name, v in (("position", tp), ("orientation", to)):
             if not _number(v) or v <= 0:
                 raise ValueError(f"smoothing {name} must be a positive number of seconds, not {v!r}")
-        max_gap = max(float(lag), 0.1) if max_gap is None else max_gap
+        max_gap = default_max_gap(lag) if max_gap is None else max_gap
         if not _number(max_gap) or max_gap <= 0:
             raise ValueError(f"max_gap must be a positive number of seconds, not {max_gap!r}")
         if not (isinstance(min_samples, (int, np.integer)) and not isinstance(min_samples, bool) and min_samples >= MIN_SAMPLES):
             raise ValueError(f"min_samples must be an integer >= {MIN_SAMPLES} for the smoother (a cubic per axis and the noise), "
                              f"not {min_samples!r}")
         return cls(float(lag), float(tp), float(to), float(max_gap), int(min_samples))
+
+
+def default_max_gap(lag: float) -> float:
+    """A longer step restarts the smoother: its lag, and at least 0.1 s."""
+    return max(float(lag), 0.1)
 
 
 def _number(v) -> bool:
