@@ -740,3 +740,35 @@ def test_a_sample_window_in_the_service(lab):
         for k in FIELDS:
             got, want = np.array([m[k] for m in msgs], dtype=float), getattr(ref, k)
             assert np.nanmax(np.abs(got - want)) <= 1e-9 * np.nanmax(np.abs(want)), (mode, k)
+
+
+def test_the_smoother_in_the_service(lab):
+    """method = "smoother": both modes equal the core's batch smoother, and a re-estimate query uses it too."""
+    service, client = lab({"ESTIMATOR__MODES": '["causal", "centered"]', "ESTIMATOR__METHOD": "smoother",
+                           "ESTIMATOR__LAG": "0.04"})
+    out = Collector(client, "posedot/*/state")
+    settle(client)
+    t, p, q = _poses(n=200)
+    client.put("mocap/sm/pose", msgpack.packb({"t": t[:150].tolist(), "p": p[:150].tolist(), "q": q[:150].tolist()}), encoding=MP)
+    for i in range(150, 200):  # pose by pose too
+        client.put("mocap/sm/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP)
+    wait_for(lambda: len(out.messages("sm", "causal")) == 200, what="causal estimates")
+    ok, err = get(client, f"posedot/sm/estimate?_time=[{float(t[20])!r}..{float(t[120])!r}]")
+    assert not err, err
+    service.stop()
+    wait_for(lambda: len(out.messages("sm", "centered")) == 200, what="centred estimates")
+    for mode, lag in (("causal", 0.0), ("centered", 0.04)):
+        msgs = out.messages("sm", mode)
+        ref = posedot.estimate(t, p, q, method="smoother", lag=lag, mode=mode)
+        assert [m["t"] for m in msgs] == t.tolist() and [m["valid"] for m in msgs] == ref.valid.tolist()
+        assert all(m["window"] == lag for m in msgs)  # the smoother's lag
+        for k in FIELDS:
+            got, want = np.array([m[k] for m in msgs], dtype=float), getattr(ref, k)
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=k)
+            assert np.nanmax(np.abs(got - want)) <= 1e-9 * np.nanmax(np.abs(want)), (mode, k)
+    # the re-estimate runs the smoother on the retained poses (all 200 here), the service's default mode first
+    states = [m for _, m in ok]
+    ref = posedot.estimate(t, p, q, method="smoother", lag=0.04, mode="causal")
+    assert [s["t"] for s in states] == t[20:121].tolist()
+    got = np.array([s["omega"] for s in states])
+    assert np.nanmax(np.abs(got - ref.omega[20:121])) <= 1e-9 * np.nanmax(np.abs(ref.omega))

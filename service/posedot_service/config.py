@@ -15,13 +15,11 @@ import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, NonNegativeFloat, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Field, NonNegativeFloat, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 from pydantic_settings import EnvSettingsSource
 from pydantic_settings import SettingsError as SourceError
 
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+from .settings_estimator import EstimatorSettings, ImuSettings, _Section  # noqa: F401  (part of this module's API)
 
 
 class ZenohSettings(_Section):
@@ -102,37 +100,6 @@ class Ros2Settings(_Section):
         if v is not None and (not v.startswith("/") or v == "/" or any(c in v for c in "{}*$#?") or "//" in v):
             raise ValueError("must be an absolute topic name without {body} or wildcards (e.g. '/tf')")
         return v
-
-
-class EstimatorSettings(_Section):
-    window: PositiveFloat | None = None  # seconds; 0.1 unless window_samples is set
-    window_samples: int | None = Field(default=None, ge=3)  # instead of window: N samples (odd if centered)
-    modes: list[Literal["centered", "causal"]] = Field(default=["centered"], min_length=1)
-    max_gap: PositiveFloat | None = None  # default: the window (0.1 s with window_samples)
-    min_samples: int = Field(default=3, ge=3)
-
-    @model_validator(mode="after")
-    def _one_window(self):
-        if self.window is not None and self.window_samples is not None:
-            raise ValueError("give window (seconds) or window_samples, not both")
-        if self.window_samples is None and self.window is None:
-            self.window = 0.1
-        if self.window_samples is not None and "centered" in self.modes and self.window_samples % 2 == 0:
-            raise ValueError(f"window_samples must be odd with the centered mode, not {self.window_samples}")
-        return self
-
-    def window_kwargs(self) -> dict:
-        """The window as posedot's estimators take it."""
-        return {"window": self.window, "window_samples": self.window_samples}
-
-
-class ImuSettings(_Section):
-    lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    orientation: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
-    gravity: PositiveFloat = 9.80665
-    # s: a real IMU's offset as posedot compare prints it (added to its stamps to reach the mocap's clock);
-    # the readings are then stamped t - time_offset, their values unchanged
-    time_offset: FiniteFloat = 0.0
 
 
 class OutputSettings(_Section):

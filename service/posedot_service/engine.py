@@ -1,8 +1,9 @@
-"""The estimators: one MultiStreamingEstimator per mode and time type, over every body's slot."""
+"""The estimators: one per mode and time type, over every body's slot (MultiStreamingEstimator, or MultiSmoother)."""
 
 from __future__ import annotations
 
 from posedot.multistream import MultiStreamingEstimator
+from posedot.smoother import MultiSmoother
 
 from .config import EstimatorSettings
 
@@ -18,10 +19,13 @@ class Engines:
         engine = self._engines.get((mode, ns))
         if engine is None:
             e = self.settings
-            engine = self._engines[(mode, ns)] = MultiStreamingEstimator(
-                max(8, bodies), **e.window_kwargs(), mode=mode, ns=ns,
-                quat_order="wxyz", max_gap=e.max_gap, min_samples=e.min_samples,
-            )
+            if e.method == "smoother":
+                engine = MultiSmoother(max(8, bodies), e.lag, e.smoothing, mode=mode, ns=ns, max_gap=e.max_gap,
+                                       min_samples=e.min_samples)
+            else:
+                engine = MultiStreamingEstimator(max(8, bodies), **e.window_kwargs(), mode=mode, ns=ns, quat_order="wxyz",
+                                                 max_gap=e.max_gap, min_samples=e.min_samples)
+            self._engines[(mode, ns)] = engine
         elif engine.slots < bodies:
             engine.add_slots(max(bodies, 2 * engine.slots) - engine.slots)
         return engine

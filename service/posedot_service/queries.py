@@ -23,13 +23,13 @@ log = logging.getLogger("posedot.service")
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 _JSON = zenoh.Encoding.APPLICATION_JSON
 MAX_WAITING = 64  # queries waiting for a thread; past that, a reply_err
+SMOOTHER_SETTLE = 0.5  # s: re-estimated from this much earlier, the smoother has forgotten its start (its T are ~0.01 s)
 
 
 def rows_to_estimates(keys, rows, estimator, mode) -> posedot.Estimates:
-    window = math.nan if estimator.window is None else estimator.window
     return posedot.Estimates.from_rows(
         keys, rows[:, N_OUT + 1 : N_OUT + 4], rows[:, N_OUT + 4 : N_OUT + 8], rows[:, :N_OUT], rows[:, N_OUT].astype(np.int64),
-        window, mode, estimator.window_samples or 0,
+        estimator.span(mode), mode, estimator.window_samples or 0, method=estimator.method,
     )
 
 
@@ -49,6 +49,7 @@ class QueryOptions:
     window_samples: int | None  # ... or samples
     est_mode: str
     instant: float | None
+    smoother_margin: float = 0.0  # estimate with the smoother: its lag, and the 0.5 s before in which it forgets its start
 
     @classmethod
     def parse(cls, params, settings: Settings) -> "QueryOptions":
@@ -81,8 +82,9 @@ class QueryOptions:
                 raise ValueError(f"window={window:g} is over the server's max_reestimate_window of {settings.history.max_reestimate_window:g} s")
         instant = parse_time(get("t")) if get("t") else None
         # with limit, the first N in time order are returned, so the cap cannot be exceeded
+        margin = SMOOTHER_SETTLE + settings.estimator.span("centered") if settings.estimator.method == "smoother" else 0.0
         return cls(time_range, limit, cap if not get("limit") else math.inf, mode, window, window_samples,
-                   mode or settings.estimator.modes[0], instant)
+                   mode or settings.estimator.modes[0], instant, margin)
 
 
 class QueryLimit(ValueError):
@@ -239,8 +241,12 @@ class Queries:
         if span > cap:
             raise QueryLimit(f"the range holds {span:.1f} s of poses, over the server's max_reestimate_span of {cap:g} s; narrow _time")
         q = np.where(present[:, None], rows[:, 3:7], [1.0, 0, 0, 0])
-        est = posedot.estimate(keys, np.nan_to_num(rows[:, :3]), q, window=opts.window, window_samples=opts.window_samples,
-                               mode=opts.est_mode, valid=present, max_gap=self.settings.estimator.max_gap)
+        e = self.settings.estimator
+        how = {"window": opts.window, "window_samples": opts.window_samples}
+        if e.method == "smoother" and opts.window is None:  # the service's own method, unless a window is asked for
+            how = e.window_kwargs()
+        est = posedot.estimate(keys, np.nan_to_num(rows[:, :3]), q, **how, mode=opts.est_mode, valid=present,
+                               max_gap=e.max_gap, min_samples=e.min_samples if e.method == how.get("method", "window") else None)
         secs = seconds(keys)
         if opts.instant is not None:
             cand = np.flatnonzero(present)

@@ -14,7 +14,6 @@ same poses, in larger pushes (tests: 1e-9 of each field's largest).
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 
 import numpy as np
@@ -74,7 +73,7 @@ def restore(disk, bodies, store, lock, counters, settings) -> None:
 def _same_estimator(disk, settings, counters) -> None:
     """States stored under other estimator settings are dropped (the poses stay): re-estimated with these, they
     would not be the states that were published."""
-    now = json.dumps(settings.model_dump(exclude={"modes"}), sort_keys=True)
+    now = settings.fingerprint()
     before = disk.meta("estimator")
     if before is not None and before != now:
         dropped = disk.forget_kinds(keep=("pose", START))

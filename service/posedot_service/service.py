@@ -156,7 +156,7 @@ class Service(Worker):
         """Compiles the kernels (seconds on a cold cache) while zenoh and @status already run; input waits in the queue."""
         started = time.monotonic()
         try:
-            warm_up()
+            warm_up(smoother=self.settings.estimator.method == "smoother")
         except Exception:  # noqa: BLE001 - a kernel that did not warm compiles at its first use instead
             log.exception("warm-up failed; kernels compile at first use")
         try:
@@ -172,8 +172,8 @@ class Service(Worker):
         finally:
             self.warm.set()
         log.info("kernels ready in %.1f s", time.monotonic() - started)
-        e = self.settings.estimator
-        span = e.window if e.window is not None else 0.0
+        span = self.settings.estimator.span("centered")
+        span = span if span == span else 0.0  # NaN for a window of samples
         self._join_timer = threading.Timer(max(self.settings.group.join_after, 2 * span), self._join)
         self._join_timer.daemon = True
         self._join_timer.start()

@@ -181,7 +181,10 @@ class Store:
             sl = slice(None) if opts.time is None else poses.select(slot, opts.time)
             return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
         # estimate: raw poses around the range, re-estimated outside the lock
-        margin = opts.window if opts.window_samples is None else sample_margin(poses.keys(slot), opts.window_samples)
+        if opts.window is None and opts.window_samples is None:  # the service's smoother
+            margin = opts.smoother_margin
+        else:
+            margin = opts.window if opts.window_samples is None else sample_margin(poses.keys(slot), opts.window_samples)
         if opts.instant is not None:
             rng = TimeRange(opts.instant - margin, opts.instant + margin)
         elif opts.time is not None:

@@ -6,17 +6,23 @@ import numpy as np
 
 import posedot
 from posedot.multistream import PARALLEL_ROWS, MultiStreamingEstimator
+from posedot.smoother import MultiSmoother
 
 from . import fastwire, wire
 from .bodies import SlotBytes, count_seq_gaps, number_per_slot
 
 
-def warm_up() -> None:
-    """Load the compiled kernels now, so that the first poses do not wait for them."""
+def warm_up(smoother: bool = False) -> None:
+    """Load the compiled kernels now, so that the first poses do not wait for them (the smoother's too, if used)."""
     t = np.arange(40) / 100.0
     p, q = np.zeros((40, 3)), np.tile([1.0, 0, 0, 0], (40, 1))
     for mode in ("centered", "causal"):
         for keys in (t, (t * 1e9).astype(np.int64)):
+            if smoother:
+                engine = MultiSmoother(2, mode=mode, ns=keys.dtype.kind == "i", capacity=8)
+                engine.push(np.zeros(40, np.int64), keys, p, q)
+                engine.flush()
+                posedot.estimate(keys, p, q, mode=mode, method="smoother")
             engine = MultiStreamingEstimator(2, window=0.1, mode=mode, ns=keys.dtype.kind == "i", capacity=8)
             _, est, _ = engine.push(np.zeros(40, np.int64), keys, p, q)
             engine.flush()

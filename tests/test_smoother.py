@@ -1,0 +1,184 @@
+"""method="smoother": exact within its model, σ calibrated, streaming equal to batch, gaps, lag, invariances."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import posedot
+from posedot import quaternion as quat
+from posedot.smoother import MultiSmoother
+from posedot.synthetic import jittered_times, truth
+
+from helpers import noisy
+
+BODY = ("v", "omega", "a", "alpha")
+AXIS = np.array([1.0, 2.0, 2.0]) / 3
+
+
+def _in_model(t):
+    """Cubic position and a fixed-axis rotation by a cubic angle: constant jerk, exactly the smoother's model."""
+    p = np.stack([0.3 + 0.5 * t - 0.2 * t**2 + 0.1 * t**3, -0.1 * t + 0.4 * t**2, 1.0 + 0.05 * t**3], axis=1)
+    ang, rate, acc = 0.2 + 0.3 * t + 0.5 * t**2 - 0.1 * t**3, 0.3 + t - 0.3 * t**2, 1.0 - 0.6 * t
+    q = np.concatenate([np.cos(ang / 2)[:, None], np.sin(ang / 2)[:, None] * AXIS], axis=1)
+    v_world = np.stack([0.5 - 0.4 * t + 0.3 * t**2, -0.1 + 0.8 * t, 0.15 * t**2], axis=1)
+    a_world = np.stack([-0.4 + 0.6 * t, 0.8 + 0 * t, 0.3 * t], axis=1)
+    omega, alpha = rate[:, None] * AXIS, acc[:, None] * AXIS
+    v = quat.rotate_inverse(q, v_world)
+    a = quat.rotate_inverse(q, a_world) - np.cross(omega, v)
+    return p, q, {"v": v, "omega": omega, "a": a, "alpha": alpha, "v_world": v_world, "a_world": a_world}
+
+
+def _worst(est, ref, rows):
+    return {k: float(np.max(np.abs(getattr(est, k)[rows] - ref[k][rows])) / np.max(np.abs(ref[k][rows]))) for k in ref}
+
+
+@pytest.mark.parametrize("mode", ["centered", "causal"])
+@pytest.mark.parametrize("ns", [False, True])
+def test_converges_to_the_truth_as_the_noise_goes_to_zero(mode, ns):
+    t = jittered_times(1500, 250.0, seed=3)
+    keys = np.round(t * 1e9).astype(np.int64) if ns else t
+    p0, q0, ref = _in_model(keys * 1e-9 if ns else t)  # the poses at the times as given
+    worst = []
+    for noise in (1e-4, 1e-6, 1e-8, 0.0):
+        rng = np.random.default_rng(7)
+        p = p0 + noise * rng.standard_normal(p0.shape)
+        q = quat.multiply(q0, quat.from_rotvec(noise * rng.standard_normal((len(t), 3))))
+        est = posedot.estimate(keys, p, q, method="smoother", mode=mode)
+        rows = np.flatnonzero(est.valid)[50:]
+        worst.append(max(_worst(est, ref, rows).values()))
+    # the error falls with the noise (100x less noise: over 30x less error) and is rounding at none
+    assert worst[1] < worst[0] / 30 and worst[2] < worst[1] / 30, worst
+    assert worst[3] < 1e-7, worst
+
+
+@pytest.mark.parametrize("mode", ["centered", "causal"])
+@pytest.mark.parametrize("noise", [(1e-3, 0.3), (2e-4, 1.0)])
+def test_sigma_is_calibrated(mode, noise):
+    """The trajectory of test_uncertainty: the errors' spread against σ. Measured 0.98-1.03; ±10 % is safe."""
+    t = jittered_times(12000, 300.0, seed=21)
+    tr = truth(t, speed=0.5)
+    p, q = noisy(tr, noise[0], noise[1], seed=22, flip=0.3)
+    est = posedot.estimate(t, p, q, method="smoother", mode=mode)
+    ok = est.valid & (est.n > 300)
+    for k in BODY:
+        err = (getattr(est, k) - tr[k])[ok]
+        ratio = err.std(axis=0) / np.sqrt((getattr(est, "sigma_" + k)[ok] ** 2).mean(axis=0))
+        assert np.all(np.abs(ratio - 1) < 0.10), (k, ratio)
+
+
+def _awkward(ns: bool, seed: int = 5):
+    """Jittered poses with sign flips, a dropout of 10 poses and a gap of 0.5 s."""
+    t = jittered_times(1400, 285.714, seed=seed)
+    t[900:] += 0.5
+    tr = truth(t, speed=0.8)
+    p, q = noisy(tr, 3e-4, 0.2, seed=seed, flip=0.3)
+    valid = np.ones(len(t), bool)
+    valid[400:410] = False
+    keys = np.round((1.7e9 + t) * 1e9).astype(np.int64) if ns else t
+    return keys, p, q, valid
+
+
+@pytest.mark.parametrize("mode", ["centered", "causal"])
+@pytest.mark.parametrize("ns", [False, True])
+def test_streaming_equals_batch(mode, ns):
+    keys, p, q, valid = _awkward(ns)
+    ref = posedot.estimate(keys, p, q, method="smoother", mode=mode, valid=valid)
+    s = posedot.StreamingEstimator(method="smoother", mode=mode)
+    parts = []
+    for i in range(len(keys)):
+        parts.append(s.gap() if not valid[i] else s.push(keys[i].item(), p[i], q[i]).estimates)
+    parts.append(s.flush())
+    got = posedot.Estimates.concat(parts, s.window, mode, method="smoother")
+    assert np.array_equal(got.t, keys[valid])
+    assert np.array_equal(got.valid, ref.valid[valid]) and np.array_equal(got.n, ref.n[valid])
+    for k in BODY + ("v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha"):
+        a, b = getattr(ref, k)[valid], getattr(got, k)
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=k)
+        assert np.nanmax(np.abs(a - b)) <= 1e-9 * np.nanmax(np.abs(a)), k
+
+
+def test_many_bodies_interleaved_equal_each_alone_and_the_ring_grows():
+    bodies = [_awkward(False, seed=s) for s in (1, 2, 3)]
+    engine = MultiSmoother(3, capacity=2)  # far too small for the lag: it must grow, exactly
+    order = np.argsort(np.concatenate([k for k, *_ in bodies]), kind="stable")
+    slots = np.repeat(np.arange(3), [len(k) for k, *_ in bodies])[order]
+    cat = [np.concatenate([b[i] for b in bodies])[order] for i in range(4)]
+    out_slots, est, codes = engine.push(slots, *cat)
+    rest_slots, rest, _ = engine.flush()
+    assert not codes.any()
+    all_slots = np.concatenate([out_slots, rest_slots])
+    every = posedot.Estimates.concat([est, rest], est.window, "centered", method="smoother")
+    for b, (keys, p, q, valid) in enumerate(bodies):
+        ref = posedot.estimate(keys, p, q, method="smoother", valid=valid)
+        mine = every.take(np.flatnonzero(all_slots == b))
+        assert np.array_equal(mine.t, keys[valid])
+        for k in BODY:  # the batch normalises q first: rounding apart
+            want = getattr(ref, k)[valid]
+            np.testing.assert_allclose(getattr(mine, k), want, rtol=0, atol=1e-9 * np.nanmax(np.abs(want)), equal_nan=True)
+
+
+def test_a_gap_or_a_dropout_restarts_it():
+    keys, p, q, valid = _awkward(False)
+    whole = posedot.estimate(keys, p, q, method="smoother", valid=valid)
+    for lo, hi in ((0, 400), (410, 900), (900, len(keys))):  # the pieces between the dropout and the gap
+        alone = posedot.estimate(keys[lo:hi], p[lo:hi], q[lo:hi], method="smoother")
+        for k in BODY:
+            np.testing.assert_allclose(getattr(whole, k)[lo:hi], getattr(alone, k), rtol=0, atol=1e-12, equal_nan=True)
+        assert np.array_equal(whole.valid[lo:hi], whole.n[lo:hi] >= 5)  # n: the samples from the start to the lag's end
+        assert whole.n[lo] == 1 + np.sum(keys[lo + 1:hi] <= keys[lo] + 0.06)
+
+
+def test_no_estimate_uses_a_pose_more_than_lag_later_and_each_comes_out_then():
+    t = jittered_times(600, 200.0, seed=8)
+    tr = truth(t)
+    p, q = noisy(tr, 3e-4, 0.2, seed=8)
+    lag = 0.05
+    ref = posedot.estimate(t, p, q, method="smoother", lag=lag)
+    k = 300
+    later = t > t[k] + lag
+    p2, q2 = p.copy(), q.copy()
+    p2[later] += 0.3  # a jump after the lag: pose k's estimate must not move
+    q2[later] = quat.multiply(q2[later], quat.from_rotvec(np.array([0.5, 0.0, 0.0])))
+    moved = posedot.estimate(t, p2, q2, method="smoother", lag=lag)
+    for f in BODY:
+        assert np.array_equal(getattr(ref, f)[: k + 1], getattr(moved, f)[: k + 1]), f
+    s = posedot.StreamingEstimator(method="smoother", lag=lag)
+    for i in range(len(t)):
+        out = s.push(float(t[i]), p[i], q[i]).estimates
+        assert all(t[i] > tk + lag for tk in out.t)  # emitted once a pose past its lag arrives...
+        assert s.pending == int(np.sum((t[: i + 1] >= t[i] - lag)))  # ...and not later
+
+
+@settings(max_examples=25, deadline=None)
+@given(rotvec=st.lists(st.floats(-3, 3), min_size=3, max_size=3), shift_ns=st.integers(-10**12, 10**12),
+       flips=st.integers(0, 2**31))
+def test_world_rotation_time_shift_and_signs_leave_the_body_frame_outputs(rotvec, shift_ns, flips):
+    t = jittered_times(400, 250.0, seed=9)
+    tr = truth(t, speed=0.7)
+    p, q = noisy(tr, 3e-4, 0.2, seed=9)
+    keys = 1_700_000_000_000_000_000 + np.round(t * 1e9).astype(np.int64)
+    ref = posedot.estimate(keys, p, q, method="smoother")
+    r = quat.from_rotvec(np.array(rotvec))
+    signs = np.where((flips >> (np.arange(len(t)) % 31)) & 1, -1.0, 1.0)[:, None]
+    p2 = quat.rotate(np.tile(r, (len(t), 1)), p) + np.array([1.0, -2.0, 0.5])
+    q2 = quat.multiply(np.tile(r, (len(t), 1)), q) * signs
+    got = posedot.estimate(keys + shift_ns, p2, q2, method="smoother")
+    for k in BODY + ("sigma_v", "sigma_omega", "sigma_a", "sigma_alpha"):
+        a, b = getattr(ref, k), getattr(got, k)
+        assert np.nanmax(np.abs(a - b)) <= 1e-9 * np.nanmax(np.abs(a)) + 1e-12, k
+
+
+@pytest.mark.parametrize("kw,msg", [
+    ({"method": "kalman"}, "method must be"),
+    ({"method": "smoother", "window": 0.1}, "not window"),
+    ({"lag": 0.05}, "apply to method='smoother'"),
+    ({"method": "smoother", "lag": -1}, "lag must be"),
+    ({"method": "smoother", "smoothing": (0.01,)}, "two time scales"),
+    ({"method": "smoother", "smoothing": (0.01, 0.0)}, "orientation must be a positive"),
+    ({"method": "smoother", "min_samples": 4}, "at least 5|>= 5"),
+])
+def test_bad_settings_are_named(kw, msg):
+    t = np.arange(20) / 100.0
+    with pytest.raises(ValueError, match=msg):
+        posedot.estimate(t, np.zeros((20, 3)), np.tile([1.0, 0, 0, 0], (20, 1)), **kw)
