@@ -19,6 +19,7 @@ from .multistream import sample_problem
 from .regression import N_OUT
 from .smoother_back import estimate_row
 from .smoother_kernel import I_C_LEN, I_END, I_NEXT, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
+from .smoother_model import N
 from .timebase import beyond, edge_resolution, span
 from .validation import QUAT_NORM_TOLERANCE, check_quat_order, to_wxyz
 
@@ -26,7 +27,7 @@ METHODS = ("window", "smoother")
 DEFAULT_LAG = 0.06
 DEFAULT_SMOOTHING = (0.012, 0.007)  # s: position, orientation
 TAU = 1.0  # s: the noise scale's memory
-MIN_SAMPLES = 5  # a cubic per axis, and one innovation more for the noise scale
+MIN_SAMPLES = N + 1  # a cubic per axis, and one innovation more for the noise scale
 
 
 @dataclass(frozen=True)
@@ -147,10 +148,10 @@ class MultiSmoother:
         self._rkeys = np.zeros((slots, capacity), self._kd)
         self._slot_f = np.zeros((slots, N_SLOT_F))
         self._slot_i = np.zeros((slots, N_SLOT_I), np.int64)
-        self._ctab = np.zeros((slots, capacity + 1, 8))
+        self._ctab = np.zeros((slots, capacity + 1, 2 * N))
         self._last_key = np.zeros(slots, self._kd)
         self._has_last = np.zeros(slots, np.bool_)
-        self._work = np.zeros((N_WORK, 4, 4))
+        self._work = np.zeros((N_WORK, N, N))
 
     @property
     def slots(self) -> int:
@@ -221,7 +222,7 @@ class MultiSmoother:
                 live = np.arange(max(end - cap, 0), end)
                 grown[b, live % new] = old[b, live % cap]
             setattr(self, name, grown)
-        self._ctab = np.zeros((self.slots, new + 1, 8))
+        self._ctab = np.zeros((self.slots, new + 1, 2 * N))
         self._slot_i[:, I_C_LEN] = 0
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from .regression import OUT_VALID
-from .smoother_kernel import CF, DO, DP, GP, HH, I_C_LEN, I_SEG, I_STEADY, I_VAR_LEN, KG, LAM, NU, OF, PF, QF, S_G, S_K, S_VAR
+from .smoother_kernel import CF, DO, DP, GP, HH, I_C_LEN, I_SEG, I_STEADY, I_VAR_LEN, KG, LAM, NN, NU, OF, PF, QF, S_G, S_K, S_VAR
 from .smoother_model import N, quat_exp_right, transition
 
 
@@ -27,7 +27,7 @@ def _back_full(b, k, m, ring, work):
     for chain in range(2):
         e = work[10 + chain]
         e[:] = 0.0
-        dcol, g = (DP, GP) if chain == 0 else (DO, GP + 16)
+        dcol, g = (DP, GP) if chain == 0 else (DO, GP + NN)
         for j in range(m, k, -1):
             rj, rg = j % cap, (j - 1) % cap
             for i in range(N):
@@ -37,7 +37,7 @@ def _back_full(b, k, m, ring, work):
                 for a in range(3):
                     acc = 0.0
                     for c in range(N):
-                        acc += ring[b, rg, g + 4 * i + c] * w[c, a]
+                        acc += ring[b, rg, g + N * i + c] * w[c, a]
                     e[i, a] = acc
 
 
@@ -47,13 +47,13 @@ def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
     cap = ring.shape[1]
     for i in range(slot_i[b, I_C_LEN] + 1, m - k + 1):
         for chain in range(2):
-            g = S_G + 16 * chain
+            g = S_G + NN * chain
             for r in range(N):
                 acc = 0.0
                 for c in range(N):
-                    prev = slot_f[b, S_K + 4 * chain + c] if i == 1 else ctab[b, i - 1, 4 * chain + c]
-                    acc += slot_f[b, g + 4 * r + c] * prev
-                ctab[b, i, 4 * chain + r] = acc
+                    prev = slot_f[b, S_K + N * chain + c] if i == 1 else ctab[b, i - 1, N * chain + c]
+                    acc += slot_f[b, g + N * r + c] * prev
+                ctab[b, i, N * chain + r] = acc
         slot_i[b, I_C_LEN] = i
     for chain in range(2):
         e = work[10 + chain]
@@ -61,7 +61,7 @@ def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
         for i in range(1, m - k + 1):
             rj = (k + i) % cap
             for r in range(N):
-                c = ctab[b, i, 4 * chain + r]
+                c = ctab[b, i, N * chain + r]
                 for a in range(3):
                     e[r, a] += c * ring[b, rj, NU + 3 * chain + a]
 
@@ -81,7 +81,7 @@ def _variances(b, k, m, ring, slot_f, slot_i, tp, to, work):
     for chain in range(2):
         u[:] = 0.0
         v[:] = 0.0
-        g, kc = GP + 16 * chain, KG + 4 * chain
+        g, kc = GP + NN * chain, KG + N * chain
         for j in range(m, k, -1):
             rj, rg = j % cap, (j - 1) % cap
             transition(ring[b, rj, HH] / (tp if chain == 0 else to), f)
@@ -99,7 +99,7 @@ def _variances(b, k, m, ring, slot_f, slot_i, tp, to, work):
                 for c in range(N):
                     acc = 0.0
                     for d in range(N):
-                        acc += w[i, d] * ring[b, rg, g + 4 * c + d]
+                        acc += w[i, d] * ring[b, rg, g + N * c + d]
                     v[i, c] = acc
             for i in range(N):
                 for c in range(N):
@@ -108,13 +108,13 @@ def _variances(b, k, m, ring, slot_f, slot_i, tp, to, work):
                         acc += u[i, d] * a[d, c]
                     tmp[i, c] = acc
             _g_times(b, rg, g, tmp, u, ring)
-        base = CF + 16 * chain
+        base = CF + NN * chain
         for i in range(N):
             acc = v[i, i]
             for c in range(N):
                 for d in range(N):
-                    acc += ((i == c) + u[i, c]) * ring[b, k % cap, base + 4 * c + d] * ((i == d) + u[i, d])
-            slot_f[b, S_VAR + 4 * chain + i] = acc
+                    acc += ((i == c) + u[i, c]) * ring[b, k % cap, base + N * c + d] * ((i == d) + u[i, d])
+            slot_f[b, S_VAR + N * chain + i] = acc
     slot_i[b, I_VAR_LEN] = m - k if frozen else -1
 
 
@@ -125,7 +125,7 @@ def _g_times(b, rg, g, x, out, ring):
         for c in range(N):
             acc = 0.0
             for d in range(N):
-                acc += ring[b, rg, g + 4 * i + d] * x[d, c]
+                acc += ring[b, rg, g + N * i + d] * x[d, c]
             out[i, c] = acc
 
 
@@ -156,7 +156,7 @@ def estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, row):
         row[15 + a] = (ring[b, rk, PF + 6 + a] + ep[2, a]) / tp**2  # a_world
         row[3 + a] = (ring[b, rk, OF + a] + eo[1, a]) / to  # omega
         row[9 + a] = (ring[b, rk, OF + 3 + a] + eo[2, a]) / to**2  # alpha
-    _body_frame(row, rot, ring[b, rm, LAM], ring[b, rm, LAM + 1], slot_f[b, S_VAR:S_VAR + 8], tp, to)
+    _body_frame(row, rot, ring[b, rm, LAM], ring[b, rm, LAM + 1], slot_f[b, S_VAR:S_VAR + 2 * N], tp, to)
     row[OUT_VALID] = 1.0
     return n
 
@@ -165,7 +165,7 @@ def estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, row):
 def _body_frame(row, rot, lam_p, lam_o, var, tp, to):
     """v = Rᵀ v_world, a = Rᵀ a_world - ω × v, and every σ: first order, the components independent."""
     var_vw, var_aw = lam_p * var[1] / tp**2, lam_p * var[2] / tp**4
-    var_th, var_w, var_al = lam_o * var[4], lam_o * var[5] / to**2, lam_o * var[6] / to**4
+    var_th, var_w, var_al = lam_o * var[N], lam_o * var[N + 1] / to**2, lam_o * var[N + 2] / to**4
     vv = aa = ww = 0.0
     for a in range(3):
         row[a] = rot[0, a] * row[12] + rot[1, a] * row[13] + rot[2, a] * row[14]

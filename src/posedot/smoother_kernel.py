@@ -27,18 +27,38 @@ from .smoother_model import N, predict_cov, quat_exp_right, quat_log_between, sm
 # per-sample ring columns: filtered position chain (4×3), nominal q, filtered ω α ζ (3×3), the innovations (2×3),
 # the corrections K ν (4×3 each), RTS gains to the next sample (4×4 each), K (4 each), the filter's error
 # covariance from the measurement noise alone C_f (4×4 each), the step h, the noise scales, the pose as given
-PF, QF, OF, NU, DP, DO, GP, KG, CF, HH, LAM, RAW = 0, 12, 16, 25, 31, 43, 55, 87, 95, 127, 128, 130
-N_RING = 137
+NN = N * N
+PF = 0
+QF = PF + 3 * N
+OF = QF + 4
+NU = OF + 3 * (N - 1)
+DP = NU + 6
+DO = DP + 3 * N
+GP = DO + 3 * N
+KG = GP + 2 * NN
+CF = KG + 2 * N
+HH = CF + 2 * NN
+LAM = HH + 1
+RAW = LAM + 2
+N_RING = RAW + 7
 # per-slot float state: P_f and C_f of both chains, the scales' sums, σ² cached, the frozen step, and the frozen
 # gains G, C_f, K and S
-S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S = 0, 32, 64, 68, 76, 77, 109, 141, 149
-N_SLOT_F = 151
+S_PF = 0
+S_CF = S_PF + 2 * NN
+S_LAM = S_CF + 2 * NN
+S_VAR = S_LAM + 4
+S_H = S_VAR + 2 * N
+S_G = S_H + 1
+S_CFZ = S_G + 2 * NN
+S_K = S_CFZ + 2 * NN
+S_S = S_K + 2 * N
+N_SLOT_F = S_S + 2
 # per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
 # σ cache's lag (-1: none)
 I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_VAR_LEN = range(7)
 N_SLOT_I = 7
 N_WORK = 16
-INFORMATIVE = 4  # a segment's first 4 innovations fit its cubic exactly and say nothing of the noise
+INFORMATIVE = N  # a segment's first N innovations fit its polynomial exactly and say nothing of the noise
 STEADY_REL = 1e-6
 
 
@@ -54,12 +74,12 @@ def start_segment(b, j, p, q, ring, slot_f, slot_i, cap):
         ring[b, r, QF + i] = q[i] / nq
     pf = np.empty((N, N))
     start_cov(pf)
-    slot_f[b, S_CF:S_CF + 32] = 0.0
+    slot_f[b, S_CF:S_CF + 2 * NN] = 0.0
     for chain in range(2):
         for i in range(N):
             for k in range(N):
-                slot_f[b, S_PF + 16 * chain + 4 * i + k] = pf[i, k]
-        slot_f[b, S_CF + 16 * chain] = ring[b, r, CF + 16 * chain] = 1.0  # x = z: the noise in state 0 alone
+                slot_f[b, S_PF + NN * chain + N * i + k] = pf[i, k]
+        slot_f[b, S_CF + NN * chain] = ring[b, r, CF + NN * chain] = 1.0  # x = z: the noise in state 0 alone
         ring[b, r, LAM + chain] = np.nan
     slot_f[b, S_LAM:S_LAM + 4] = 0.0
     slot_i[b, I_SEG] = j
@@ -74,12 +94,12 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
     for chain in range(2):
         transition(h / (tp if chain == 0 else to), work[chain])
     if slot_i[b, I_FROZEN] and abs(h - slot_f[b, S_H]) <= STEADY_REL * slot_f[b, S_H]:
-        ring[b, rp, GP:GP + 32] = slot_f[b, S_G:S_G + 32]
-        ring[b, r, CF:CF + 32] = slot_f[b, S_CFZ:S_CFZ + 32]
-        ring[b, r, KG:KG + 8] = slot_f[b, S_K:S_K + 8]
+        ring[b, rp, GP:GP + 2 * NN] = slot_f[b, S_G:S_G + 2 * NN]
+        ring[b, r, CF:CF + 2 * NN] = slot_f[b, S_CFZ:S_CFZ + 2 * NN]
+        ring[b, r, KG:KG + 2 * N] = slot_f[b, S_K:S_K + 2 * N]
         for chain in range(2):
             for i in range(N):
-                work[6][chain, i] = slot_f[b, S_K + 4 * chain + i]
+                work[6][chain, i] = slot_f[b, S_K + N * chain + i]
             work[6][2, chain] = slot_f[b, S_S + chain]
         slot_i[b, I_STEADY] += 1
         return
@@ -87,28 +107,28 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
     pp, pf, g = work[2], work[3], work[4]
     for chain in range(2):
         u = h / (tp if chain == 0 else to)
-        base = S_PF + 16 * chain
+        base = S_PF + NN * chain
         for i in range(N):
             for k in range(N):
-                pf[i, k] = slot_f[b, base + 4 * i + k]
+                pf[i, k] = slot_f[b, base + N * i + k]
         predict_cov(pf, u, work[chain], pp)
         smoother_gain(pf, work[chain], pp, g, work[5])
-        for i in range(16):
-            ring[b, rp, GP + 16 * chain + i] = g[i // 4, i % 4]
+        for i in range(NN):
+            ring[b, rp, GP + NN * chain + i] = g[i // N, i % N]
         gain = work[6][chain]
         s = update_cov(pp, pf, gain)
         work[6][2, chain] = s
         for i in range(N):
-            old = slot_f[b, base + 5 * i]
+            old = slot_f[b, base + (N + 1) * i]
             converged = converged and abs(pf[i, i] - old) <= STEADY_REL * abs(old)
-            ring[b, r, KG + 4 * chain + i] = gain[i]
+            ring[b, r, KG + N * chain + i] = gain[i]
             for k in range(N):
-                slot_f[b, base + 4 * i + k] = pf[i, k]
+                slot_f[b, base + N * i + k] = pf[i, k]
         converged = _noise_cov(b, r, chain, work[chain], gain, ring, slot_f, work) and converged
     if converged and abs(h - slot_f[b, S_H]) <= STEADY_REL * h:  # freeze what this step made
-        slot_f[b, S_G:S_G + 32] = ring[b, rp, GP:GP + 32]
-        slot_f[b, S_CFZ:S_CFZ + 32] = ring[b, r, CF:CF + 32]
-        slot_f[b, S_K:S_K + 8] = ring[b, r, KG:KG + 8]
+        slot_f[b, S_G:S_G + 2 * NN] = ring[b, rp, GP:GP + 2 * NN]
+        slot_f[b, S_CFZ:S_CFZ + 2 * NN] = ring[b, r, CF:CF + 2 * NN]
+        slot_f[b, S_K:S_K + 2 * N] = ring[b, r, KG:KG + 2 * N]
         for chain in range(2):
             slot_f[b, S_S + chain] = work[6][2, chain]
         slot_i[b, I_FROZEN], slot_i[b, I_STEADY], slot_i[b, I_C_LEN], slot_i[b, I_VAR_LEN] = 1, 1, 0, -1
@@ -122,11 +142,11 @@ def _noise_cov(b, r, chain, f, gain, ring, slot_f, work):
     """C_f = A C_f Aᵀ + K Kᵀ with A = (I - K H) F: the filter's error from unit white measurement noise alone
     (the motion taken as known). Stores it at r; returns whether its diagonal stayed within STEADY_REL."""
     a, c, tmp = work[13], work[14], work[15]
-    base = S_CF + 16 * chain
+    base = S_CF + NN * chain
     for i in range(N):
         for k in range(N):
             a[i, k] = f[i, k] - gain[i] * f[0, k]
-            c[i, k] = slot_f[b, base + 4 * i + k]
+            c[i, k] = slot_f[b, base + N * i + k]
     for i in range(N):
         for k in range(N):
             acc = 0.0
@@ -140,11 +160,11 @@ def _noise_cov(b, r, chain, f, gain, ring, slot_f, work):
             for m in range(N):
                 acc += tmp[i, m] * a[k, m]
             if i == k:
-                old = slot_f[b, base + 5 * i]
+                old = slot_f[b, base + (N + 1) * i]
                 steady = steady and abs(acc - old) <= STEADY_REL * abs(old)
-            ring[b, r, CF + 16 * chain + 4 * i + k] = acc
-    for i in range(16):
-        slot_f[b, base + i] = ring[b, r, CF + 16 * chain + i]
+            ring[b, r, CF + NN * chain + N * i + k] = acc
+    for i in range(NN):
+        slot_f[b, base + i] = ring[b, r, CF + NN * chain + i]
     return steady
 
 
@@ -171,7 +191,7 @@ def _innovation_var(b, rp, chain, f, ring):
     acc = 0.0
     for i in range(N):
         for k in range(N):
-            acc += f[0, i] * ring[b, rp, CF + 16 * chain + 4 * i + k] * f[0, k]
+            acc += f[0, i] * ring[b, rp, CF + NN * chain + N * i + k] * f[0, k]
     return 1.0 + acc
 
 

@@ -7,8 +7,8 @@ taken as 1, the snap's spectral density is T⁻⁷, so the gains depend on h/T
 alone and never on the data's units or noise level (that scale is estimated
 from the innovations instead). In the scaled time u = h/T:
 
-    F(u) = [[1, u, u²/2, u³/6], [0, 1, u, u²/2], [0, 0, 1, u], [0, 0, 0, 1]]
-    Q(u)ᵢⱼ = u^(7-i-j) / ((3-i)! (3-j)! (7-i-j))      (integrated white snap)
+    F(u)ᵢⱼ = u^(j-i) / (j-i)!  (j ≥ i)
+    Q(u)ᵢⱼ = u^(7-i-j) / ((3-i)! (3-j)! (7-i-j))      (integrated white snap, N = 4)
 
 The three axes of a chain share one covariance: the noise is taken isotropic
 and the orientation's cross-axis coupling (-[ω]×) is left out of the
@@ -23,19 +23,15 @@ import math
 from numba import njit
 
 N = 4  # states per axis
-_FACT = (1.0, 1.0, 2.0, 6.0)
+_FACT = (1.0, 1.0, 2.0, 6.0, 24.0, 120.0, 720.0, 5040.0)
 DIFFUSE = 1e6  # prior variance of the derivatives at a segment's start, in units of the measurement's
 
 
 @njit(cache=True)
 def transition(u, f):
-    f[:] = 0.0
-    u2, u3 = u * u / 2.0, u * u * u / 6.0
     for i in range(N):
-        f[i, i] = 1.0
-    f[0, 1] = f[1, 2] = f[2, 3] = u
-    f[0, 2] = f[1, 3] = u2
-    f[0, 3] = u3
+        for j in range(N):
+            f[i, j] = u ** (j - i) / _FACT[j - i] if j >= i else 0.0
 
 
 @njit(cache=True)
@@ -44,13 +40,11 @@ def predict_cov(pf, u, f, pp):
     for i in range(N):
         for j in range(N):
             acc = 0.0
-            for k in range(N):
-                fik = f[i, k]
-                if fik != 0.0:
-                    for m in range(N):
-                        acc += fik * pf[k, m] * f[j, m]
-            e = 7 - i - j
-            pp[i, j] = acc + u**e / (_FACT[3 - i] * _FACT[3 - j] * e)
+            for k in range(i, N):
+                for m in range(j, N):
+                    acc += f[i, k] * pf[k, m] * f[j, m]
+            e = 2 * N - 1 - i - j
+            pp[i, j] = acc + u**e / (_FACT[N - 1 - i] * _FACT[N - 1 - j] * e)
 
 
 @njit(cache=True)
@@ -92,20 +86,19 @@ def smoother_gain(pf, f, pp, g, work):
                 chol[i, i] = math.sqrt(acc) if acc > 0.0 else 1e-300
             else:
                 chol[i, j] = acc / chol[j, j]
-    for c in range(N):  # column c of gᵀ: solve L Lᵀ z = (F pf)[:, c]
-        r0 = f[0, 0] * pf[0, c] + f[0, 1] * pf[1, c] + f[0, 2] * pf[2, c] + f[0, 3] * pf[3, c]
-        r1 = f[1, 1] * pf[1, c] + f[1, 2] * pf[2, c] + f[1, 3] * pf[3, c]
-        r2 = f[2, 2] * pf[2, c] + f[2, 3] * pf[3, c]
-        r3 = pf[3, c]
-        y0 = r0 / chol[0, 0]
-        y1 = (r1 - chol[1, 0] * y0) / chol[1, 1]
-        y2 = (r2 - chol[2, 0] * y0 - chol[2, 1] * y1) / chol[2, 2]
-        y3 = (r3 - chol[3, 0] * y0 - chol[3, 1] * y1 - chol[3, 2] * y2) / chol[3, 3]
-        z3 = y3 / chol[3, 3]
-        z2 = (y2 - chol[3, 2] * z3) / chol[2, 2]
-        z1 = (y1 - chol[2, 1] * z2 - chol[3, 1] * z3) / chol[1, 1]
-        z0 = (y0 - chol[1, 0] * z1 - chol[2, 0] * z2 - chol[3, 0] * z3) / chol[0, 0]
-        g[c, 0], g[c, 1], g[c, 2], g[c, 3] = z0, z1, z2, z3
+    for c in range(N):  # column c of gᵀ (row c of g): solve L Lᵀ z = (F pf)[:, c]
+        for i in range(N):
+            acc = 0.0
+            for k in range(i, N):
+                acc += f[i, k] * pf[k, c]
+            for k in range(i):
+                acc -= chol[i, k] * g[c, k]
+            g[c, i] = acc / chol[i, i]
+        for i in range(N - 1, -1, -1):
+            acc = g[c, i]
+            for k in range(i + 1, N):
+                acc -= chol[k, i] * g[c, k]
+            g[c, i] = acc / chol[i, i]
 
 
 @njit(cache=True)
