@@ -29,9 +29,12 @@ DIFFUSE = 1e6  # prior variance of the derivatives at a segment's start, in unit
 
 @njit(cache=True)
 def transition(u, f):
-    for i in range(N):
-        for j in range(N):
-            f[i, j] = u ** (j - i) / _FACT[j - i] if j >= i else 0.0
+    term = 1.0
+    for d in range(N):  # the d-th superdiagonal: u^d / d!
+        for i in range(N - d):
+            f[i, i + d] = term
+            f[i + d, i] = 0.0 if d else term
+        term *= u / (d + 1)
 
 
 @njit(cache=True)
