@@ -107,6 +107,48 @@ def bench_batch(repeat: int, quick: bool) -> dict:
     return out
 
 
+def bench_smoother(repeat: int, quick: bool) -> dict:
+    """µs per pose of method="smoother" beside the window method's, interleaved: batch, the compiled streaming path
+    (the service's: 1000 poses a push), and StreamingEstimator.push pose by pose."""
+    from .multistream import MultiStreamingEstimator
+    from .smoother import MultiSmoother
+
+    n = 100_000 if quick else 1_000_000
+    t = jittered_times(n, 285.714, seed=5)  # BROAD's rate, where the defaults were tuned
+    tr = truth(t)
+    p, q = tr["p"], tr["q"]
+    zero = np.zeros(1000, np.int64)
+
+    def compiled(make):
+        def run():
+            engine = make()
+            for i in range(0, n, 1000):
+                engine.push(zero[: len(t[i:i + 1000])], t[i:i + 1000], p[i:i + 1000], q[i:i + 1000])
+        return run
+
+    def one_by_one(**kw):
+        rows = [(float(t[i]), p[i], q[i]) for i in range(20_000)]
+
+        def run():
+            s = StreamingEstimator(**kw)
+            for r in rows:
+                s.push(*r)
+        return run
+
+    cases = {
+        "batch_window": lambda: estimate(t, p, q, window=0.02),
+        "batch_smoother": lambda: estimate(t, p, q, method="smoother"),
+        "compiled_window": compiled(lambda: MultiStreamingEstimator(1, window=0.02)),
+        "compiled_smoother": compiled(lambda: MultiSmoother(1)),
+        "compiled_smoother_causal": compiled(lambda: MultiSmoother(1, mode="causal")),
+        "push_window": one_by_one(window=0.02),
+        "push_smoother": one_by_one(method="smoother"),
+    }
+    m = _median_times(cases, repeat)
+    per = {k: v / (20_000 if k.startswith("push") else n) * 1e6 for k, v in m.items()}
+    return {"poses": n, "rate_hz": 285.714, "window_s": 0.02, "us_per_pose": per}
+
+
 def bench_literal(repeat: int, quick: bool) -> dict:
     n = 500 if quick else 2000
     t = jittered_times(n, 1000.0, seed=3)
@@ -166,6 +208,7 @@ def main(args) -> int:
         "repeat": repeat,
         "streaming": bench_streaming(repeat, args.quick),
         "batch": bench_batch(repeat, args.quick),
+        "smoother": bench_smoother(repeat, args.quick),
         "literal": bench_literal(repeat, args.quick),
         "csv": bench_csv(repeat, args.quick),
     }
@@ -183,6 +226,13 @@ def main(args) -> int:
             f"savgol_filter {r['savgol_s']:.3f} s (uniform grid, d1+d2 of 7 channels); "
             f"ratio savgol/posedot {r['ratio_savgol_over_posedot']:.2f} ({r['ratio_savgol_over_posedot_1thread']:.2f} on 1 thread)"
         )
+    sm = result["smoother"]
+    u = sm["us_per_pose"]
+    print(f"smoother (default lag 0.06 s) beside the window (0.02 s), us per pose, {sm['poses']} poses at {sm['rate_hz']:g} Hz:")
+    print(f"  batch: smoother {u['batch_smoother']:.3f}, window {u['batch_window']:.3f} (window on {numba.get_num_threads()} threads)")
+    print(f"  compiled streaming, 1000 poses a push: smoother {u['compiled_smoother']:.3f} (causal {u['compiled_smoother_causal']:.3f}), "
+          f"window {u['compiled_window']:.3f}")
+    print(f"  StreamingEstimator.push, pose by pose: smoother {u['push_smoother']:.2f}, window {u['push_window']:.2f}")
     lit = result["literal"]
     print(
         f"literal transcription, {lit['poses']} poses, window 0.1 s: {lit['literal_s']:.2f} s vs posedot {lit['posedot_s'] * 1e3:.2f} ms: "

@@ -148,7 +148,7 @@ class MultiSmoother:
         self._rkeys = np.zeros((slots, capacity), self._kd)
         self._slot_f = np.zeros((slots, N_SLOT_F))
         self._slot_i = np.zeros((slots, N_SLOT_I), np.int64)
-        self._ctab = np.zeros((slots, capacity + 1, 2 * N))
+        self._ctab = np.full((slots, capacity + 1, 4 * N + 1), -1.0)  # c_i = G^i K, and σ² per lag length
         self._last_key = np.zeros(slots, self._kd)
         self._has_last = np.zeros(slots, np.bool_)
         self._work = np.zeros((N_WORK, N, N))
@@ -164,6 +164,7 @@ class MultiSmoother:
         """Forget a slot's stream (its pending estimates too), for a new body."""
         self._slot_i[slot] = 0
         self._slot_f[slot] = 0.0
+        self._ctab[slot] = -1.0  # no σ tabled under an epoch the new body will count again
         self._has_last[slot] = False
 
     def add_slots(self, count: int) -> None:
@@ -222,7 +223,7 @@ class MultiSmoother:
                 live = np.arange(max(end - cap, 0), end)
                 grown[b, live % new] = old[b, live % cap]
             setattr(self, name, grown)
-        self._ctab = np.zeros((self.slots, new + 1, 2 * N))
+        self._ctab = np.full((self.slots, new + 1, 4 * N + 1), -1.0)
         self._slot_i[:, I_C_LEN] = 0
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from .regression import OUT_VALID
-from .smoother_kernel import CF, DO, DP, GP, HH, I_C_LEN, I_SEG, I_STEADY, I_VAR_LEN, KG, LAM, NN, NU, OF, PF, QF, S_G, S_K, S_VAR
+from .smoother_kernel import CF, DO, DP, GP, HH, I_C_LEN, I_EPOCH, I_SEG, I_STEADY, KG, LAM, NN, NU, OF, PF, QF, S_G, S_K, S_VAR
 from .smoother_model import N, quat_exp_right, transition
 
 
@@ -55,26 +55,37 @@ def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
                     acc += slot_f[b, g + N * r + c] * prev
                 ctab[b, i, N * chain + r] = acc
         slot_i[b, I_C_LEN] = i
-    for chain in range(2):
-        e = work[10 + chain]
-        e[:] = 0.0
-        for i in range(1, m - k + 1):
-            rj = (k + i) % cap
-            for r in range(N):
-                c = ctab[b, i, N * chain + r]
-                for a in range(3):
-                    e[r, a] += c * ring[b, rj, NU + 3 * chain + a]
+    ep, eo = work[10], work[11]
+    ep[:] = 0.0
+    eo[:] = 0.0
+    rj = (k + 1) % cap
+    for i in range(1, m - k + 1):
+        n0, n1, n2 = ring[b, rj, NU], ring[b, rj, NU + 1], ring[b, rj, NU + 2]
+        n3, n4, n5 = ring[b, rj, NU + 3], ring[b, rj, NU + 4], ring[b, rj, NU + 5]
+        for r in range(N):
+            cp, co = ctab[b, i, r], ctab[b, i, N + r]
+            ep[r, 0] += cp * n0
+            ep[r, 1] += cp * n1
+            ep[r, 2] += cp * n2
+            eo[r, 0] += co * n3
+            eo[r, 1] += co * n4
+            eo[r, 2] += co * n5
+        rj += 1
+        if rj == cap:
+            rj = 0
 
 
 @njit(cache=True)
-def _variances(b, k, m, ring, slot_f, slot_i, tp, to, work):
+def _variances(b, k, m, ring, slot_f, slot_i, ctab, tp, to, work):
     """diag of the smoothed estimate's error covariance from the measurement noise alone, both chains, into
-    slot_f[S_VAR:S_VAR+8]; with frozen gains, once per number of samples ahead.
+    slot_f[S_VAR:S_VAR+2N]; with frozen gains, once per number of samples ahead (tabled in ctab[:, L, 2N:4N],
+    marked with the freeze's epoch in ctab[:, L, 4N])
 
     The error is (I + U_k) n_f(k) + ξ_k, n_f the filter's (covariance C_f) and ξ from the noise after k:
     U_{j-1} = G (U_j A_j - K_j F_j[0]), V_{j-1} = G (V_j + y yᵀ) Gᵀ, y = (I + U_j) K_j, A_j = F_j - K_j F_j[0]."""
     frozen = slot_i[b, I_STEADY] >= m - k + 1
-    if frozen and slot_i[b, I_VAR_LEN] == m - k:
+    if frozen and ctab[b, m - k, 4 * N] == slot_i[b, I_EPOCH]:
+        slot_f[b, S_VAR:S_VAR + 2 * N] = ctab[b, m - k, 2 * N:4 * N]
         return
     cap = ring.shape[1]
     u, v, a, w, tmp, f, y = work[2], work[3], work[4], work[5], work[12], work[13], work[14][0]
@@ -115,7 +126,9 @@ def _variances(b, k, m, ring, slot_f, slot_i, tp, to, work):
                 for d in range(N):
                     acc += ((i == c) + u[i, c]) * ring[b, k % cap, base + N * c + d] * ((i == d) + u[i, d])
             slot_f[b, S_VAR + N * chain + i] = acc
-    slot_i[b, I_VAR_LEN] = m - k if frozen else -1
+    if frozen:
+        ctab[b, m - k, 2 * N:4 * N] = slot_f[b, S_VAR:S_VAR + 2 * N]
+        ctab[b, m - k, 4 * N] = slot_i[b, I_EPOCH]
 
 
 @njit(cache=True)
@@ -142,7 +155,7 @@ def estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, row):
         _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work)
     else:
         _back_full(b, k, m, ring, work)
-    _variances(b, k, m, ring, slot_f, slot_i, tp, to, work)
+    _variances(b, k, m, ring, slot_f, slot_i, ctab, tp, to, work)
     rk, rm = k % cap, m % cap
     ep, eo, qs = work[10], work[11], work[8][2]
     quat_exp_right(ring[b, rk, QF:QF + 4], eo[0], qs)

@@ -8,11 +8,13 @@ e_{j-1} = G_{j-1} (K_j ν_j + e_j) from the newest of them back to k, where
 e = x_smoothed - x_filtered (RTS). The same kernel serves batch and
 streaming, so they agree exactly. The chains are in smoother_model.
 
-Steady state: once a step leaves P_f within STEADY_REL of the last (and the
-step itself is within STEADY_REL of the one that made it), the gains are
-frozen, and while steps stay within STEADY_REL of that one they are reused:
-then e_k = Σᵢ cᵢ ν_{k+i} with cᵢ = Gⁱ K, and σ is the same for every pose
-with as many samples ahead. 1 ns of jitter in a 3.5 ms step is 3e-7.
+Steady state: the covariance (gains, C_f) steps by a reference step while
+the actual steps stay within BAND of it (jittered stamps), and by the step
+itself otherwise (a dropped frame, a new rate); the state always moves by
+the actual step. Once a covariance step leaves P_f within STEADY_REL of the
+last, the gains are frozen and reused while the reference holds: then
+e_k = Σᵢ cᵢ ν_{k+i} with cᵢ = Gⁱ K, and σ is computed once per number of
+samples ahead.
 """
 
 from __future__ import annotations
@@ -52,14 +54,18 @@ S_G = S_H + 1
 S_CFZ = S_G + 2 * NN
 S_K = S_CFZ + 2 * NN
 S_S = S_K + 2 * N
-N_SLOT_F = S_S + 2
+S_HREF = S_S + 2
+S_HMEAN = S_HREF + 1
+N_SLOT_F = S_HMEAN + 1
 # per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
 # σ cache's lag (-1: none)
-I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_VAR_LEN = range(7)
+I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_EPOCH = range(7)
 N_SLOT_I = 7
 N_WORK = 16
 INFORMATIVE = N  # a segment's first N innovations fit its polynomial exactly and say nothing of the noise
 STEADY_REL = 1e-6
+BAND = 0.25  # steps within this of the reference step share its gains: jitter up to ±25 %
+MEAN_STEPS = 64
 
 
 @njit(cache=True)
@@ -82,9 +88,9 @@ def start_segment(b, j, p, q, ring, slot_f, slot_i, cap):
         slot_f[b, S_CF + NN * chain] = ring[b, r, CF + NN * chain] = 1.0  # x = z: the noise in state 0 alone
         ring[b, r, LAM + chain] = np.nan
     slot_f[b, S_LAM:S_LAM + 4] = 0.0
+    slot_f[b, S_HREF] = slot_f[b, S_HMEAN] = 0.0
     slot_i[b, I_SEG] = j
     slot_i[b, I_STEADY] = slot_i[b, I_FROZEN] = slot_i[b, I_C_LEN] = 0
-    slot_i[b, I_VAR_LEN] = -1
 
 
 @njit(cache=True)
@@ -93,7 +99,8 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
     work[6][2, chain]. Stores G (at rp), K S Kᵀ and diag P_f (at r)."""
     for chain in range(2):
         transition(h / (tp if chain == 0 else to), work[chain])
-    if slot_i[b, I_FROZEN] and abs(h - slot_f[b, S_H]) <= STEADY_REL * slot_f[b, S_H]:
+    h_cov = _covariance_step(b, h, slot_f)
+    if slot_i[b, I_FROZEN] and abs(h_cov - slot_f[b, S_H]) <= STEADY_REL * slot_f[b, S_H]:
         ring[b, rp, GP:GP + 2 * NN] = slot_f[b, S_G:S_G + 2 * NN]
         ring[b, r, CF:CF + 2 * NN] = slot_f[b, S_CFZ:S_CFZ + 2 * NN]
         ring[b, r, KG:KG + 2 * N] = slot_f[b, S_K:S_K + 2 * N]
@@ -105,14 +112,16 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
         return
     converged = True
     pp, pf, g = work[2], work[3], work[4]
+    f_cov = work[12]
     for chain in range(2):
-        u = h / (tp if chain == 0 else to)
+        u = h_cov / (tp if chain == 0 else to)
+        transition(u, f_cov)
         base = S_PF + NN * chain
         for i in range(N):
             for k in range(N):
                 pf[i, k] = slot_f[b, base + N * i + k]
-        predict_cov(pf, u, work[chain], pp)
-        smoother_gain(pf, work[chain], pp, g, work[5])
+        predict_cov(pf, u, f_cov, pp)
+        smoother_gain(pf, f_cov, pp, g, work[5])
         for i in range(NN):
             ring[b, rp, GP + NN * chain + i] = g[i // N, i % N]
         gain = work[6][chain]
@@ -124,17 +133,33 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
             ring[b, r, KG + N * chain + i] = gain[i]
             for k in range(N):
                 slot_f[b, base + N * i + k] = pf[i, k]
-        converged = _noise_cov(b, r, chain, work[chain], gain, ring, slot_f, work) and converged
-    if converged and abs(h - slot_f[b, S_H]) <= STEADY_REL * h:  # freeze what this step made
+        converged = _noise_cov(b, r, chain, f_cov, gain, ring, slot_f, work) and converged
+    if converged and abs(h_cov - slot_f[b, S_H]) <= STEADY_REL * h_cov:  # freeze what this step made
         slot_f[b, S_G:S_G + 2 * NN] = ring[b, rp, GP:GP + 2 * NN]
         slot_f[b, S_CFZ:S_CFZ + 2 * NN] = ring[b, r, CF:CF + 2 * NN]
         slot_f[b, S_K:S_K + 2 * N] = ring[b, r, KG:KG + 2 * N]
         for chain in range(2):
             slot_f[b, S_S + chain] = work[6][2, chain]
-        slot_i[b, I_FROZEN], slot_i[b, I_STEADY], slot_i[b, I_C_LEN], slot_i[b, I_VAR_LEN] = 1, 1, 0, -1
+        slot_i[b, I_FROZEN], slot_i[b, I_STEADY], slot_i[b, I_C_LEN] = 1, 1, 0
+        slot_i[b, I_EPOCH] += 1  # the σ tabled under the last gains are void
     else:
         slot_i[b, I_FROZEN] = slot_i[b, I_STEADY] = 0
-    slot_f[b, S_H] = h
+    slot_f[b, S_H] = h_cov
+
+
+@njit(cache=True)
+def _covariance_step(b, h, slot_f):
+    """The step the covariance takes: the reference step while h stays within BAND of it, else h itself (a
+    dropped frame, a new rate), and the running mean of the steps becomes the reference. The state always
+    moves by h itself."""
+    mean = slot_f[b, S_HMEAN]
+    mean = h if mean == 0.0 else mean + (h - mean) / MEAN_STEPS
+    slot_f[b, S_HMEAN] = mean
+    ref = slot_f[b, S_HREF]
+    if abs(h - ref) <= BAND * ref:
+        return ref
+    slot_f[b, S_HREF] = mean
+    return h
 
 
 @njit(cache=True)
