@@ -163,3 +163,24 @@ def test_window_samples_on_the_command_line(tmp_path):
     assert proc.returncode == 2 and "odd" in proc.stderr
     proc = run("estimate", src, "-o", tmp_path / "o.csv", "--window-samples", "11", "--window", "0.1", check=False)
     assert proc.returncode == 2 and "not allowed with argument" in proc.stderr
+
+
+def test_the_smoother_on_the_command_line(tmp_path):
+    out = tmp_path / "out.csv"
+    run("estimate", DATA / "broad_15_excerpt.csv", "-o", out, "--method", "smoother", "--lag", "0.04", "--smoothing", "0.015,0.008")
+    header, rows = read(out)
+    tab = posedot.recordings.read_pose_csv(DATA / "broad_15_excerpt.csv")
+    t = np.array([float(r[0]) for r in rows])
+    est = posedot.estimate(t, np.nan_to_num(tab.p), np.where(tab.present[:, None], tab.q, [1, 0, 0, 0]), method="smoother",
+                           lag=0.04, smoothing=(0.015, 0.008), valid=tab.present)
+    got = np.array([float(r[header.index("omega_x")]) for r in rows])
+    assert [int(r[1]) for r in rows] == est.valid.astype(int).tolist()
+    np.testing.assert_allclose(got[est.valid], est.omega[est.valid, 0], rtol=1e-9, atol=1e-12)
+    proc = run("compare", DATA / "broad_07_excerpt.csv", "--window", "0.02", "--method", "window,smoother")
+    gyro = proc.stdout.split("specific force")[0]  # the gyroscope's rows; the accelerometer's follow, with the same labels
+    rms = {ln.split()[0]: float(ln.split()[2]) for ln in gyro.splitlines() if ln.strip().startswith(("0.02", "smoother"))}
+    assert rms["smoother"] < rms["0.02"]
+    for args, msg in ((("--lag", "0.05"), "apply to --method smoother"), (("--method", "smoother", "--window", "0.1"), "not --window"),
+                      (("--method", "smoother", "--smoothing", "0.01"), "2 comma-separated numbers")):
+        proc = run("estimate", DATA / "broad_15_excerpt.csv", "-o", tmp_path / "x.csv", *args, check=False)
+        assert proc.returncode == 2 and msg in proc.stderr, proc.stderr

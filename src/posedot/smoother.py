@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from .multistream import sample_problem
-from .regression import N_OUT
+from .regression import N_OUT, OUT_VALID
 from .smoother_back import estimate_row
 from .smoother_kernel import I_C_LEN, I_END, I_NEXT, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
 from .smoother_model import N
@@ -84,10 +84,10 @@ def _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot
 
 @njit(cache=True)
 def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, last_key, has_last,
-          unit, lag, gap, rel, res, tp, to, tau, min_n, tol, flush_all, codes, o_slot, o_key, o_n, o_rows, work):
-    """Samples first.. in order; returns (estimates emitted, the first sample not done: a full ring to grow)."""
+          unit, lag, gap, rel, res, tp, to, tau, min_n, tol, flush_all, codes, o_slot, o_key, o_n, o_rows, o, work):
+    """Samples first.. in order, estimates into the outputs from row o on; returns (the next output row, the first
+    sample not done: a full ring to grow)."""
     cap = ring.shape[1]
-    o = 0
     if flush_all:
         for b in range(slot_i.shape[0]):
             while slot_i[b, I_NEXT] < slot_i[b, I_END]:
@@ -192,24 +192,28 @@ class MultiSmoother:
     def _run(self, slots, t, p, q, valid, flush_all):
         n = len(slots)
         codes = np.zeros(n, np.int64)
-        cfg, parts, first = self.settings, [], 0
-        while True:
-            room = n - first + int((self._slot_i[:, I_END] - self._slot_i[:, I_NEXT]).sum()) + 1
-            out = (np.empty(room, np.int64), np.empty(room, self._kd), np.empty(room, np.int64), np.empty((room, N_OUT + 7)))
-            m, first = _push(slots, t, p, q, valid, first, self._ring, self._rkeys, self._slot_f,
-                             self._slot_i, self._ctab, self._last_key, self._has_last, 1e-9 if self.ns else 1.0, span(cfg.lag, self.ns),
-                             span(cfg.max_gap, self.ns), self._rel, self._res, cfg.position, cfg.orientation, TAU,
-                             cfg.min_samples, QUAT_NORM_TOLERANCE, flush_all, codes, *out, self._work)
-            parts.append([a[:m] for a in out])
-            if first >= n:
-                break
-            self._grow()
-        body, key, count, rows = (np.concatenate(c) for c in zip(*parts))
+        room = n + int((self._slot_i[:, I_END] - self._slot_i[:, I_NEXT]).sum()) + 1  # at most one estimate a pose
+        out = (np.empty(room, np.int64), np.empty(room, self._kd), np.empty(room, np.int64), np.empty((room, N_OUT + 7)))
+        m = self.fill(slots, t, p, q, valid, flush_all, codes, out, 0)
+        body, key, count, rows = (a[:m] for a in out)
         from .batch import Estimates
 
         est = Estimates.from_rows(key, rows[:, N_OUT:N_OUT + 3], rows[:, N_OUT + 3:], rows[:, :N_OUT], count,
                                   self.window, self.mode, method="smoother")
         return body, est, codes
+
+    def fill(self, slots, t, p, q, valid, flush_all, codes, out, o: int) -> int:
+        """The kernel over checked arrays, estimates into out = (slot, key, n, rows (k, N_OUT + 7)) from row o on,
+        growing the rings as needed; returns the next free row."""
+        cfg, first = self.settings, 0
+        while True:
+            o, first = _push(slots, t, p, q, valid, first, self._ring, self._rkeys, self._slot_f, self._slot_i, self._ctab,
+                             self._last_key, self._has_last, 1e-9 if self.ns else 1.0, span(cfg.lag, self.ns),
+                             span(cfg.max_gap, self.ns), self._rel, self._res, cfg.position, cfg.orientation, TAU,
+                             cfg.min_samples, QUAT_NORM_TOLERANCE, flush_all, codes, *out, o, self._work)
+            if first >= len(slots):
+                return o
+            self._grow()
 
     def _grow(self) -> None:
         """Twice the ring, each sample at its index modulo the new capacity."""
@@ -238,16 +242,23 @@ def smooth(t, p, q, mode="centered", *, lag=None, smoothing=None, quat_order="wx
     engine = MultiSmoother(1, lag, smoothing, mode=mode, ns=is_ns(keys), max_gap=max_gap, min_samples=min_samples,
                            capacity=64)
     n = len(keys)
-    p_in = np.where(present[:, None], p, 0.0)
-    q_in = np.where(present[:, None], q, np.array([1.0, 0.0, 0.0, 0.0]))
-    _, pushed, codes = engine.push(np.zeros(n, np.int64), keys, p_in, q_in, present)
-    _, rest, _ = engine.flush()
-    if codes.any():  # check_arrays refuses all the kernel does
-        raise RuntimeError(f"the smoother refused pose {int(np.flatnonzero(codes)[0])}, which check_arrays passed")
-    done = Estimates.concat([pushed, rest], engine.window, mode, method="smoother")
-    out = Estimates.empty(n, engine.window, mode, t=np.asarray(t).copy(), method="smoother")
-    for f in ("v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha",
-              "n", "valid"):
-        getattr(out, f)[present] = getattr(done, f)
-    out.p[present], out.q[present] = p[present], q[present]
-    return out
+    everywhere = bool(present.all())
+    p_in = p if everywhere else np.where(present[:, None], p, 0.0)
+    q_in = q if everywhere else np.where(present[:, None], q, np.array([1.0, 0.0, 0.0, 0.0]))
+    m = int(present.sum())
+    out = (np.empty(m + 1, np.int64), np.empty(m + 1, keys.dtype), np.empty(m + 1, np.int64), np.empty((m + 1, N_OUT + 7)))
+    codes = np.zeros(n, np.int64)
+    done = engine.fill(np.zeros(n, np.int64), np.ascontiguousarray(keys), np.ascontiguousarray(p_in),
+                       np.ascontiguousarray(q_in), present, False, codes, out, 0)
+    done = engine.fill(np.zeros(0, np.int64), keys[:0], p_in[:0], q_in[:0], present[:0], True, codes[:0], out, done)
+    if codes.any() or done != m:  # check_arrays refuses all the kernel does, and each pose has one estimate
+        raise RuntimeError(f"the smoother gave {done} estimates of {m} poses, refusing {int(np.count_nonzero(codes))}")
+    rows, count = out[3][:m, :N_OUT], out[2][:m]
+    if not everywhere:  # dropouts: NaN rows of n 0
+        full_rows, full_n = np.full((n, N_OUT), np.nan), np.zeros(n, np.int64)
+        full_rows[:, OUT_VALID] = 0.0
+        full_rows[present], full_n[present] = rows, count
+        rows, count = full_rows, full_n
+    p_out, q_out = p.copy(), q.copy()
+    p_out[~present], q_out[~present] = np.nan, np.nan
+    return Estimates.from_rows(np.asarray(t).copy(), p_out, q_out, rows, count, engine.window, mode, method="smoother")
