@@ -1,4 +1,4 @@
-"""method="smoother": exact within its model, σ calibrated, streaming equal to batch, gaps, lag, invariances."""
+"""method="smoother": exact within its model, streaming equal to batch, gaps, lag, invariances (σ: test_uncertainty)."""
 
 import numpy as np
 import pytest
@@ -51,21 +51,6 @@ def test_converges_to_the_truth_as_the_noise_goes_to_zero(mode, ns):
     # diffuse start's prior (its weight 1/DIFFUSE = 1e-6 of the data's), fading (measured 2.3e-7)
     assert worst[1] < worst[0] / 30 and worst[2] < worst[1] / 30, worst
     assert worst[3] < 1e-6, worst
-
-
-@pytest.mark.parametrize("mode", ["centered", "causal"])
-@pytest.mark.parametrize("noise", [(1e-3, 0.3), (2e-4, 1.0)])
-def test_sigma_is_calibrated(mode, noise):
-    """The trajectory of test_uncertainty: the errors' spread against σ. Measured 0.98-1.03; ±10 % is safe."""
-    t = jittered_times(12000, 300.0, seed=21)
-    tr = truth(t, speed=0.5)
-    p, q = noisy(tr, noise[0], noise[1], seed=22, flip=0.3)
-    est = posedot.estimate(t, p, q, method="smoother", mode=mode)
-    ok = est.valid & (est.n > 300)
-    for k in BODY:
-        err = (getattr(est, k) - tr[k])[ok]
-        ratio = err.std(axis=0) / np.sqrt((getattr(est, "sigma_" + k)[ok] ** 2).mean(axis=0))
-        assert np.all(np.abs(ratio - 1) < 0.10), (k, ratio)
 
 
 def _awkward(ns: bool, seed: int = 5):

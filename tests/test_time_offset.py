@@ -260,6 +260,7 @@ def test_service_stamps_the_imu_on_its_clock(tmp_path):
     service.start()
     client = zenoh.open(config(connect=endpoint(port)))
     try:
+        wait_for(lambda: service.health == "ok", timeout=300, what="the kernels compiled (cold in a fresh clone)")
         settle(client)
         states = Collector(client, "posedot/b1/state")
         imu_key = ros2.topic_key(0, "/posedot/b1/imu", ros2.IMU)

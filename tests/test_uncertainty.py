@@ -9,21 +9,26 @@ from posedot.synthetic import jittered_times, truth
 
 from helpers import noisy
 
+# window: measured within 3.7 % (model bias and overlapping windows leave a few %), ±8 % is safe; the
+# smoother: measured 0.95-1.03, ±10 %. n counts the samples of a window, or (smoother) of the segment so far.
+METHODS = {"window": ({"window": 0.1}, 20, 0.08), "smoother": ({"method": "smoother"}, 300, 0.10)}
 
+
+@pytest.mark.parametrize("method", list(METHODS))
 @pytest.mark.parametrize("mode", ["centered", "causal"])
 @pytest.mark.parametrize("noise", [(1e-3, 0.3), (2e-4, 1.0)])
-def test_sigma_is_calibrated(mode, noise):
+def test_sigma_is_calibrated(method, mode, noise):
+    settings, least_n, tolerance = METHODS[method]
     t = jittered_times(12000, 300.0, seed=21)
     tr = truth(t, speed=0.5)
     p, q = noisy(tr, noise[0], noise[1], seed=22, flip=0.3)
-    est = posedot.estimate(t, p, q, window=0.1, mode=mode)
-    ok = est.valid & (est.n > 20)
+    est = posedot.estimate(t, p, q, mode=mode, **settings)
+    ok = est.valid & (est.n > least_n)
     for k in ("v", "omega", "a", "alpha"):
         err = (getattr(est, k) - tr[k])[ok]
         sigma = getattr(est, "sigma_" + k)[ok]
         ratio = err.std(axis=0) / np.sqrt((sigma**2).mean(axis=0))
-        # measured within 3.7 % (model bias and overlapping windows leave a few %); ±8 % is safe
-        assert np.all(np.abs(ratio - 1) < 0.08), (k, ratio)
+        assert np.all(np.abs(ratio - 1) < tolerance), (k, ratio)
 
 
 @pytest.mark.parametrize("mode,n", [("centered", 7), ("causal", 6)])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import sys
 
@@ -21,26 +22,6 @@ def _floats(n: int, what: str):
     return parse
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = -1.0
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
-    return v
-
-
-def _fraction(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = -1.0
-    if not 0 <= v <= 1:
-        raise argparse.ArgumentTypeError(f"expected a fraction from 0 to 1, got {text!r}")
-    return v
-
-
 def _names(n: int, what: str):
     def parse(text: str):
         names = tuple(v.strip() for v in text.split(","))
@@ -51,14 +32,24 @@ def _names(n: int, what: str):
     return parse
 
 
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if v != v or v in (float("inf"), float("-inf")):
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}")
-    return v
+def _number(ok, expected: str):
+    """An argparse type: a float for which ok() holds, else an error saying what was expected."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = float("nan")
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return v
+
+    return parse
+
+
+_positive = _number(lambda v: v > 0, "a positive number of seconds")
+_fraction = _number(lambda v: 0 <= v <= 1, "a fraction from 0 to 1")
+_finite = _number(math.isfinite, "a number of seconds")
+_non_negative = _number(lambda v: 0 <= v < math.inf, "a number of seconds >= 0")
 
 
 def _float_list(text: str) -> list[float]:
@@ -119,16 +110,6 @@ def _methods(text: str) -> list[str]:
         if n not in ("window", "smoother"):
             raise argparse.ArgumentTypeError(f"expected window and/or smoother, comma-separated, got {n!r}")
     return names
-
-
-def _non_negative(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = -1.0
-    if not (v >= 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
-    return v
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -69,32 +69,27 @@ def rms_against(result: dict, reference: dict, ours: str, theirs: str, offset: f
 def reference_offset(result: dict, reference: dict, t_offset) -> tuple[float, bool]:
     """(the offset to add to the reference's times, whether it was estimated): t_offset as given, or with
     "auto" from |ω| against |gyro| when the reference has a gyroscope (else 0)."""
-    from .align import estimate_offset
-
-    if t_offset != "auto":
-        return float(t_offset), False
-    if not all(f"g{c}" in reference for c in AXES):
+    if t_offset == "auto" and not all(f"g{c}" in reference for c in AXES):
         return 0.0, False
-    ok = result["valid"] > 0
-    omega = np.stack([result[f"omega_{c}"] for c in AXES], axis=1)
-    offset = estimate_offset(result["_t"][ok], omega[ok], reference["_t"], np.stack([reference[f"g{c}"] for c in AXES], axis=1))
-    if not np.isfinite(offset):
-        raise ValueError("cannot estimate the reference's time offset: too few samples overlap in time (give --t-offset)")
-    return offset, True
+    return _offset(result, reference, t_offset, "omega_", "g", "reference's")
 
 
 def accel_offset(result: dict, reference: dict, t_offset) -> tuple[float, bool]:
     """The offset for the reference's accelerometer: t_offset as given, or with "auto" its own, from |f|
     (the virtual IMU's specific force) against |accel|: an IMU's accelerometer and gyroscope can lag differently."""
+    return _offset(result, reference, t_offset, "imu_accel_", "a", "reference accelerometer's")
+
+
+def _offset(result: dict, reference: dict, t_offset, ours: str, theirs: str, what: str) -> tuple[float, bool]:
     from .align import estimate_offset
 
     if t_offset != "auto":
         return float(t_offset), False
     ok = result["valid"] > 0
-    f = np.stack([result[f"imu_accel_{c}"] for c in AXES], axis=1)
-    offset = estimate_offset(result["_t"][ok], f[ok], reference["_t"], np.stack([reference[f"a{c}"] for c in AXES], axis=1))
+    mine = np.stack([result[f"{ours}{c}"] for c in AXES], axis=1)
+    offset = estimate_offset(result["_t"][ok], mine[ok], reference["_t"], np.stack([reference[f"{theirs}{c}"] for c in AXES], axis=1))
     if not np.isfinite(offset):
-        raise ValueError("cannot estimate the reference accelerometer's time offset: too few samples overlap in time (give --t-offset)")
+        raise ValueError(f"cannot estimate the {what} time offset: too few samples overlap in time (give --t-offset)")
     return offset, True
 
 
