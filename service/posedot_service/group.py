@@ -37,7 +37,10 @@ log = logging.getLogger("posedot.service")
 def group_id(settings) -> str:
     """What instances must share to share bodies: the same input, and the same estimates of it."""
     i, e = settings.input, settings.estimator
-    same = json.dumps([i.key, i.frame_key, sorted(i.bodies), e.window, e.window_samples, sorted(e.modes)], default=str)
+    parts = [i.key, i.frame_key, sorted(i.bodies), e.window, e.window_samples, sorted(e.modes)]
+    if e.method != "window":  # the window method's ids stay as they were, so a rolling upgrade keeps its group
+        parts += [e.method, e.lag, e.smoothing, e.max_gap, e.min_samples]
+    same = json.dumps(parts, default=str)
     return hashlib.blake2b(same.encode(), digest_size=6).hexdigest()
 
 
