@@ -43,7 +43,7 @@ def _back_full(b, k, m, ring, work):
 
 @njit(cache=True)
 def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
-    """e_k = Σᵢ cᵢ ν_{k+i}, extending the table of cᵢ = Gⁱ K as far as needed."""
+    """e_k = Σᵢ cᵢ ν_{k+i} in the rows the estimate uses, extending the table of cᵢ = Gⁱ K as far as needed."""
     cap = ring.shape[1]
     for i in range(slot_i[b, I_C_LEN] + 1, m - k + 1):
         for chain in range(2):
@@ -62,14 +62,16 @@ def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
     for i in range(1, m - k + 1):
         n0, n1, n2 = ring[b, rj, NU], ring[b, rj, NU + 1], ring[b, rj, NU + 2]
         n3, n4, n5 = ring[b, rj, NU + 3], ring[b, rj, NU + 4], ring[b, rj, NU + 5]
-        for r in range(N):
-            cp, co = ctab[b, i, r], ctab[b, i, N + r]
-            ep[r, 0] += cp * n0
-            ep[r, 1] += cp * n1
-            ep[r, 2] += cp * n2
+        for r in range(3):  # the rows the estimate uses: v and a; θ, ω and α
+            co = ctab[b, i, N + r]
             eo[r, 0] += co * n3
             eo[r, 1] += co * n4
             eo[r, 2] += co * n5
+            if r:
+                cp = ctab[b, i, r]
+                ep[r, 0] += cp * n0
+                ep[r, 1] += cp * n1
+                ep[r, 2] += cp * n2
         rj += 1
         if rj == cap:
             rj = 0
