@@ -168,3 +168,34 @@ def test_bad_settings_are_named(kw, msg):
     t = np.arange(20) / 100.0
     with pytest.raises(ValueError, match=msg):
         posedot.estimate(t, np.zeros((20, 3)), np.tile([1.0, 0, 0, 0], (20, 1)), **kw)
+
+
+def test_an_absurd_pose_restarts_it_instead_of_spoiling_the_segment():
+    """A corrupt value (1e200 m) or a ghost jump (2 m in 5 ms, 2e4 σ of 0.1 mm noise): that pose is a segment of
+    its own, so it is invalid, the poses before and after are estimated as the two pieces alone would be, and
+    nothing non-finite is valid."""
+    t = np.arange(600) / 200.0
+    tr = truth(t)
+    p, q = noisy(tr, 1e-4, 0.05, seed=4)
+    before = posedot.estimate(t[:300], p[:300], q[:300], method="smoother")
+    after = posedot.estimate(t[301:], p[301:], q[301:], method="smoother")
+    for jump in (1e200, 2.0):
+        bad = p.copy()
+        bad[300, 0] += jump
+        est = posedot.estimate(t, bad, q, method="smoother")
+        assert not est.valid[300] and np.isfinite(est.v[est.valid]).all() and np.isfinite(est.sigma_a[est.valid]).all()
+        for k in BODY + ("sigma_v", "sigma_a"):
+            np.testing.assert_allclose(getattr(est, k)[:300], getattr(before, k), rtol=1e-12, atol=1e-15, err_msg=k)
+            np.testing.assert_allclose(getattr(est, k)[301:], getattr(after, k), rtol=1e-12, atol=1e-15, err_msg=k)
+
+
+def test_times_must_keep_increasing_across_a_dropout_and_a_flush():
+    s = posedot.StreamingEstimator(method="smoother")
+    q = [1.0, 0.0, 0.0, 0.0]
+    for i in range(10):
+        assert not s.push(0.01 * i, [0.0, 0.0, 0.0], q).rejected
+    s.gap()
+    assert [r.reason for r in s.push(0.05, [0.0, 0.0, 0.0], q).rejected] == ["non_increasing_time"]
+    s.flush()
+    assert [r.reason for r in s.push(0.09, [0.0, 0.0, 0.0], q).rejected] == ["non_increasing_time"]
+    assert not s.push(0.2, [0.0, 0.0, 0.0], q).rejected

@@ -18,7 +18,7 @@ from numba import njit
 from .multistream import sample_problem
 from .regression import N_OUT, OUT_VALID
 from .smoother_back import estimate_row
-from .smoother_kernel import I_C_LEN, I_END, I_NEXT, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
+from .smoother_kernel import I_C_LEN, I_END, I_NEXT, I_OPEN, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
 from .smoother_model import N
 from .timebase import beyond, edge_resolution, span
 from .validation import QUAT_NORM_TOLERANCE, check_quat_order, to_wxyz
@@ -73,6 +73,7 @@ def _number(v) -> bool:
 
 @njit(cache=True)
 def _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o):
+    """Estimate the slot's next pending pose from every sample it has (up to its lag), into output row o."""
     cap = ring.shape[1]
     k, m = slot_i[b, I_NEXT], slot_i[b, I_END] - 1
     o_n[o] = estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, o_rows[o])
@@ -83,16 +84,24 @@ def _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot
 
 
 @njit(cache=True)
+def _close(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o):
+    """The segment ends: every pending estimate, from the samples it has."""
+    while slot_i[b, I_NEXT] < slot_i[b, I_END]:
+        o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
+    slot_i[b, I_OPEN] = 0
+    return o
+
+
+@njit(cache=True)
 def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, last_key, has_last,
           unit, lag, gap, rel, res, tp, to, tau, min_n, tol, flush_all, codes, o_slot, o_key, o_n, o_rows, o, work):
     """Samples first.. in order, estimates into the outputs from row o on; returns (the next output row, the first
-    sample not done: a full ring to grow)."""
+    sample not done: a full ring to grow). has_last: the slot has a last time (which the next must pass)."""
     cap = ring.shape[1]
+    args = (ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows)
     if flush_all:
         for b in range(slot_i.shape[0]):
-            while slot_i[b, I_NEXT] < slot_i[b, I_END]:
-                o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
-            has_last[b] = False
+            o = _close(b, *args, o)
         return o, len(slots)
     for s in range(first, len(slots)):
         b, key = slots[s], keys[s]
@@ -100,29 +109,35 @@ def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, la
             codes[s] = sample_problem(key, has_last[b], last_key[b], p[s], q[s], tol)
             if codes[s] != 0:
                 continue
-        if not valid[s] or (has_last[b] and beyond(key, last_key[b], gap, rel, res)):  # the segment ends
-            while slot_i[b, I_NEXT] < slot_i[b, I_END]:
-                o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
-            has_last[b] = False
+        if not valid[s] or (slot_i[b, I_OPEN] and beyond(key, last_key[b], gap, rel, res)):  # a dropout, a gap
+            o = _close(b, *args, o)
             if not valid[s]:
                 continue
         while slot_i[b, I_NEXT] < slot_i[b, I_END] and beyond(key, rkeys[b, slot_i[b, I_NEXT] % cap], lag, rel, res):
-            o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
+            o = _emit_next(b, *args, o)
         if slot_i[b, I_END] - slot_i[b, I_NEXT] == cap:
             return o, s
+        last_key[b], has_last[b] = key, True
         j = slot_i[b, I_END]
-        if has_last[b]:
-            forward(b, j, key, p[s], q[s], (key - last_key[b]) * unit, ring, slot_f, slot_i, tp, to, tau, work)
-        else:
+        if not slot_i[b, I_OPEN]:
             start_segment(b, j, p[s], q[s], ring, slot_f, slot_i, cap)
+            slot_i[b, I_OPEN] = 1
+        elif not forward(b, j, key, p[s], q[s], (key - rkeys[b, (j - 1) % cap]) * unit, ring, slot_f, slot_i, tp, to, tau,
+                         work):
+            o = _close(b, *args, o)  # an outlier: the segment ends before it, it has no estimate, the next starts anew
+            o_slot[o], o_key[o], o_n[o] = b, key, 0
+            o_rows[o, :OUT_VALID] = np.nan
+            o_rows[o, OUT_VALID] = 0.0
+            o_rows[o, N_OUT:N_OUT + 3], o_rows[o, N_OUT + 3:N_OUT + 7] = p[s], q[s]
+            o += 1
+            continue
         r = j % cap
         rkeys[b, r] = key
         ring[b, r, RAW:RAW + 3] = p[s]
         ring[b, r, RAW + 3:RAW + 7] = q[s]
         slot_i[b, I_END] = j + 1
-        last_key[b], has_last[b] = key, True
         while slot_i[b, I_NEXT] < slot_i[b, I_END] and not beyond(rkeys[b, slot_i[b, I_NEXT] % cap] + lag, key, 0, rel, res):
-            o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
+            o = _emit_next(b, *args, o)
     return o, len(slots)
 
 

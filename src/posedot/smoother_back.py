@@ -172,6 +172,11 @@ def estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, row):
         row[3 + a] = (ring[b, rk, OF + a] + eo[1, a]) / to  # omega
         row[9 + a] = (ring[b, rk, OF + 3 + a] + eo[2, a]) / to**2  # alpha
     _body_frame(row, rot, ring[b, rm, LAM], ring[b, rm, LAM + 1], slot_f[b, S_VAR:S_VAR + 2 * N], tp, to)
+    for i in range(OUT_VALID):
+        if not math.isfinite(row[i]):  # overflowed on absurd poses: invalid, never a number with valid true
+            row[:OUT_VALID] = np.nan
+            row[OUT_VALID] = 0.0
+            return n
     row[OUT_VALID] = 1.0
     return n
 

@@ -59,9 +59,11 @@ S_HMEAN = S_HREF + 1
 N_SLOT_F = S_HMEAN + 1
 # per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
 # σ cache's lag (-1: none)
-I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_EPOCH = range(7)
-N_SLOT_I = 7
+I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_EPOCH, I_OPEN = range(8)
+N_SLOT_I = 8
 N_WORK = 16
+OUTLIER = 1e4  # σ: a pose this far off (a ghost marker, a corrupt value) restarts the segment at it...
+QUIET = 1e-6  # ...with σ at least this (m, rad): noise-free data's rounding-level innovations gate nothing
 INFORMATIVE = N  # a segment's first N innovations fit its polynomial exactly and say nothing of the noise
 STEADY_REL = 1e-6
 BAND = 0.25  # steps within this of the reference step share its gains: jitter up to ±25 %
@@ -259,12 +261,20 @@ def _states(b, r, rp, p, q, ring, work):
 
 @njit(cache=True)
 def forward(b, j, key, p, q, h, ring, slot_f, slot_i, tp, to, tau, work):
-    """The filter's step for sample j (the slot's j-th) of slot b, h seconds after the one before."""
+    """The filter's step for sample j (the slot's j-th) of slot b, h seconds after the one before.
+
+    Returns False, and leaves the step for the caller to undo by a new segment, when the pose is an
+    outlier: its innovation is not finite, or over OUTLIER sigma of the noise the segment has shown."""
     cap = ring.shape[1]
     r, rp = j % cap, (j - 1) % cap
     _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work)
     ring[b, r, HH] = h
     nis = _states(b, r, rp, p, q, ring, work)
+    for chain in range(2):
+        lam, den = slot_f[b, S_LAM + 2 * chain], slot_f[b, S_LAM + 2 * chain + 1]
+        # 3 nis = |ν|²/s against the variance per axis: one axis OUTLIER σ off is enough
+        if not math.isfinite(nis[chain]) or (den > 0 and 3.0 * nis[chain] > OUTLIER**2 * max(lam / den, QUIET**2)):
+            return False
     beta = math.exp(-h / tau)
     informative = j - slot_i[b, I_SEG] >= INFORMATIVE
     for chain in range(2):
@@ -273,3 +283,4 @@ def forward(b, j, key, p, q, h, ring, slot_f, slot_i, tp, to, tau, work):
         slot_f[b, lam + 1] = beta * slot_f[b, lam + 1] + (1.0 if informative else 0.0)
         den = slot_f[b, lam + 1]
         ring[b, r, LAM + chain] = slot_f[b, lam] / den if den > 0 else np.nan
+    return True
