@@ -199,3 +199,28 @@ def test_times_must_keep_increasing_across_a_dropout_and_a_flush():
     s.flush()
     assert [r.reason for r in s.push(0.09, [0.0, 0.0, 0.0], q).rejected] == ["non_increasing_time"]
     assert not s.push(0.2, [0.0, 0.0, 0.0], q).rejected
+
+
+@settings(max_examples=60, deadline=None)
+@given(steps=st.lists(st.floats(1e-9, 10.0), min_size=1, max_size=80),
+       values=st.lists(st.floats(-1e300, 1e300, allow_nan=False), min_size=7, max_size=7),
+       bodies=st.integers(1, 3), seed=st.integers(0, 2**31))
+def test_any_finite_input_gives_one_estimate_per_pose_and_only_finite_valid_ones(steps, values, bodies, seed):
+    """Fuzz: wild steps (1 ns to 10 s), wild positions, random rotations, interleaved bodies, dropouts."""
+    rng = np.random.default_rng(seed)
+    n = len(steps)
+    t = np.cumsum(steps)
+    p = np.array(values[:3]) * rng.standard_normal((n, 3)) ** 3
+    q = rng.standard_normal((n, 4))
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    slots = rng.integers(0, bodies, n)
+    valid = rng.random(n) > 0.1
+    engine = MultiSmoother(bodies, lag=float(abs(values[3]) % 0.2), capacity=2)
+    got, est, codes = engine.push(slots, t, np.nan_to_num(p), q, valid)
+    rest_slots, rest, _ = engine.flush()
+    every = posedot.Estimates.concat([est, rest], est.window, "centered", method="smoother")
+    accepted = valid & (codes == 0)
+    assert len(every) == accepted.sum()  # every accepted pose has its estimate, once
+    rows = np.concatenate([getattr(every, k) for k in BODY + ("v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a",
+                                                                 "sigma_alpha")], axis=1)
+    assert np.isfinite(rows[every.valid]).all() and np.isnan(rows[~every.valid]).all()
