@@ -28,9 +28,10 @@ from zenoh_helpers import config, endpoint, free_port, get, settle, wait_for
 MP = zenoh.Encoding("application/msgpack")
 
 
-def _serve(tmp_path, port, instance="durable", modes='["causal"]', window="0.1"):
+def _serve(tmp_path, port, instance="durable", modes='["causal"]', window="0.1", method="window"):
+    how = {"POSEDOT_ESTIMATOR__WINDOW": window} if method == "window" else {"POSEDOT_ESTIMATOR__METHOD": method}
     env = {**os.environ, "POSEDOT_INSTANCE": instance, "POSEDOT_HISTORY__DIR": str(tmp_path / "history"),
-           "POSEDOT_ESTIMATOR__MODES": modes, "POSEDOT_ESTIMATOR__WINDOW": window, "POSEDOT_OUTPUT__CONGESTION_CONTROL": "block"}
+           "POSEDOT_ESTIMATOR__MODES": modes, **how, "POSEDOT_OUTPUT__CONGESTION_CONTROL": "block"}
     return subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(port)], env=env,
                             stderr=subprocess.PIPE, text=True)
 
@@ -128,25 +129,26 @@ def _same_states(before, after, what):
         assert np.nanmax(np.abs(x - y)) <= 1e-9 * scale, (what, key, np.nanmax(np.abs(x - y)) / scale)
 
 
-def test_states_read_back_equal_those_published_across_restarts_gaps_and_dropouts_in_both_modes(served):
+@pytest.mark.parametrize("method", ["window", "smoother"])
+def test_states_read_back_equal_those_published_across_restarts_gaps_and_dropouts_in_both_modes(served, method):
     """Only the poses and each state's time and seq are on disk: the states are re-estimated at start, segment by
     segment (each start of the service is one), and must come back as they were published."""
     modes = '["causal", "centered"]'
-    proc, client = served(modes=modes)
+    proc, client = served(modes=modes, method=method)
     t = 1_700_000_000.0 + np.arange(900) / 200.0
     t[600:] += 0.5  # a gap longer than the window: the stream splits
     _send(client, "g", t[:300])
     client.put("mocap/g/pose", msgpack.packb({"t": float(t[300]) - 0.001, "p": None, "q": None}), encoding=MP)  # a dropout
     wait_for(lambda: len(_states(client, "g", "causal")) == 300, what="the first run's states")
     _stop(proc, signal.SIGTERM)  # the centred states still pending are flushed: published, and stored
-    proc, client = served(modes=modes)
+    proc, client = served(modes=modes, method=method)
     _send(client, "g", t[300:700])  # the second run: its engine starts fresh at t[300]
     wait_for(lambda: len(_states(client, "g", "causal")) == 700, what="the second run's states")
     before = {m: _states(client, "g", m) for m in ("causal", "centered")}
     time.sleep(1.5)  # a SIGKILL may cost the last second: let that second pass
     proc.kill()  # SIGKILL: the centred states pending at the kill were never published
     proc.wait()
-    proc, client = served(modes=modes)
+    proc, client = served(modes=modes, method=method)
     for mode in ("causal", "centered"):
         after = _states(client, "g", mode)
         _same_states(before[mode], after, mode)

@@ -13,6 +13,7 @@ import zenoh
 
 import posedot
 from posedot.regression import N_OUT
+from posedot.smoother import settle_time
 from posedot.timebase import seconds
 
 from . import wire
@@ -23,7 +24,6 @@ log = logging.getLogger("posedot.service")
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
 _JSON = zenoh.Encoding.APPLICATION_JSON
 MAX_WAITING = 64  # queries waiting for a thread; past that, a reply_err
-SMOOTHER_SETTLE = 0.5  # s: re-estimated from this much earlier, the smoother has forgotten its start (its T are ~0.01 s)
 
 
 def rows_to_estimates(keys, rows, estimator, mode) -> posedot.Estimates:
@@ -49,7 +49,7 @@ class QueryOptions:
     window_samples: int | None  # ... or samples
     est_mode: str
     instant: float | None
-    smoother_margin: float = 0.0  # estimate with the smoother: its lag, and the 0.5 s before in which it forgets its start
+    smoother_margin: float = 0.0  # estimate with the smoother: poses from this much before the range (settle_time)
 
     @classmethod
     def parse(cls, params, settings: Settings) -> "QueryOptions":
@@ -82,7 +82,8 @@ class QueryOptions:
                 raise ValueError(f"window={window:g} is over the server's max_reestimate_window of {settings.history.max_reestimate_window:g} s")
         instant = parse_time(get("t")) if get("t") else None
         # with limit, the first N in time order are returned, so the cap cannot be exceeded
-        margin = SMOOTHER_SETTLE + settings.estimator.span("centered") if settings.estimator.method == "smoother" else 0.0
+        e = settings.estimator
+        margin = settle_time(e.smoothing, e.span("centered")) if e.method == "smoother" else 0.0
         return cls(time_range, limit, cap if not get("limit") else math.inf, mode, window, window_samples,
                    mode or settings.estimator.modes[0], instant, margin)
 

@@ -18,6 +18,8 @@ from collections import defaultdict
 
 import numpy as np
 
+from posedot.smoother import settle_time
+
 from .engine import Engines
 from .store import EST_WIDTH, POSE_WIDTH, estimate_table
 
@@ -103,7 +105,7 @@ def reestimated(settings, mode: str, ns: bool, pose_keys, pose_rows, starts, sta
                 continue
             t = e.t
             if a == 0 and not np.isin(pose_keys[0], starts):  # its start was trimmed: its first window is not all there
-                full = _first_full(pose_keys, e, ns)
+                full = _first_full(pose_keys, e, ns, settings)
                 e, t = e.take(np.flatnonzero(t >= full)), t[t >= full]
             at = np.minimum(np.searchsorted(state_keys, t), len(state_keys) - 1)
             stored = (state_keys[at] == t) if len(state_keys) else np.zeros(len(t), bool)
@@ -118,9 +120,11 @@ def reestimated(settings, mode: str, ns: bool, pose_keys, pose_rows, starts, sta
     return keys[order], rows[order]
 
 
-def _first_full(pose_keys, est, ns: bool):
-    """The first time whose whole window lies within the poses kept (a window's length after the first pose)."""
-    if est.window_samples is not None:
+def _first_full(pose_keys, est, ns: bool, settings):
+    """The first time whose estimate the poses kept determine as the service made it: a window's length after the
+    first pose, or for the smoother its settle time (its start fades, but never ends)."""
+    if est.window_samples:
         return pose_keys[min(len(pose_keys) - 1, est.window_samples - 1)]
-    span = est.window * (1e9 if ns else 1.0)
+    seconds = settle_time(settings.smoothing, est.window) if est.method == "smoother" else est.window
+    span = seconds * (1e9 if ns else 1.0)
     return pose_keys[0] + (int(span) if ns else span)

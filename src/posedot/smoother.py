@@ -62,6 +62,16 @@ class Smoothing:
         return cls(float(lag), float(tp), float(to), float(max_gap), int(min_samples))
 
 
+SETTLE = 50  # time scales after which a segment's start no longer shows (measured: 1e-9 of scale at 40, 1e-11 at 50)
+
+
+def settle_time(smoothing=None, lag=None) -> float:
+    """Seconds of poses before t that make its estimate what the whole history gives, to 1e-9 of scale: the
+    start of a segment fades over SETTLE time scales (re-estimates, and a restore whose start was trimmed)."""
+    smoothing = DEFAULT_SMOOTHING if smoothing is None else smoothing
+    return SETTLE * max(smoothing) + (DEFAULT_LAG if lag is None else lag)
+
+
 def default_max_gap(lag: float) -> float:
     """A longer step restarts the smoother: its lag, and at least 0.1 s."""
     return max(float(lag), 0.1)
