@@ -430,3 +430,30 @@ def test_a_damaged_file_never_stops_the_start_and_gives_back_only_what_was_writt
             assert body in {"b0", "b1", "b2"} and np.array_equal(rows, np.repeat(keys[:, None], 8, axis=1))
             assert np.all(np.diff(keys) > 0)
     again.close()
+
+
+@pytest.mark.parametrize("method", ["window", "smoother"])
+@pytest.mark.parametrize("mode", ["causal", "centered"])
+def test_a_segment_whose_start_retention_trimmed_gives_back_the_states_its_poses_determine(method, mode):
+    """The oldest segment after retention has no start marker: restore keeps the states whose estimate the kept
+    poses still determine as published (a window's length in, or the smoother's settle time), equal to 1e-9."""
+    import posedot
+    from posedot.smoother import settle_time
+    from posedot.synthetic import truth
+    from posedot_service.restore import reestimated
+    from posedot_service.settings_estimator import EstimatorSettings
+
+    settings = EstimatorSettings(modes=[mode], **({"window": 0.1} if method == "window" else {"method": "smoother"}))
+    t = 1_700_000_000.0 + np.arange(2000) / 200.0
+    tr = truth(t - t[0])
+    published = posedot.estimate(t, tr["p"], tr["q"], mode=mode, **settings.window_kwargs())  # the whole segment
+    cut = 500  # retention took the first 500 poses and the segment's start marker
+    rows = np.concatenate([tr["p"], tr["q"], np.ones((len(t), 1))], axis=1)[cut:]
+    keys, got = reestimated(settings, mode, False, t[cut:], rows, np.zeros(0), t[cut:], np.arange(cut, len(t)).astype(float))
+    first = t[cut] + (settle_time(None, settings.span(mode)) if method == "smoother" else 0.1)
+    expect = t[cut:][t[cut:] >= first]
+    assert np.array_equal(keys, expect), (len(keys), len(expect))  # before the fix: the last pose's state alone
+    at = np.searchsorted(t, keys)
+    for j, name in enumerate(("v", "omega", "a", "alpha")):
+        want = getattr(published, name)[at]
+        assert np.nanmax(np.abs(got[:, 3 * j:3 * j + 3] - want)) <= 1e-9 * np.nanmax(np.abs(want)), name
