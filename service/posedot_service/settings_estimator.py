@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, NonNegativeFloat, PositiveFloat, model_validator
 
-from posedot.smoother import DEFAULT_LAG, MIN_SAMPLES, default_max_gap
+from posedot.smoother import DEFAULT_LAG, MIN_SAMPLES
 
 _SMOOTHER_ONLY = ("lag", "smoothing")
 
@@ -59,14 +59,6 @@ class EstimatorSettings(_Section):
         if self.method == "smoother":
             return 0.0 if mode == "causal" else (DEFAULT_LAG if self.lag is None else self.lag)
         return self.window if self.window is not None else float("nan")
-
-    def gap(self) -> float:
-        """The max_gap in force."""
-        if self.max_gap is not None:
-            return self.max_gap
-        if self.method == "smoother":
-            return default_max_gap(self.span("centered"))
-        return self.window if self.window is not None else 0.1
 
     def fingerprint(self) -> str:
         """What the published states depend on; the window method's is as it was before the smoother."""

@@ -141,17 +141,12 @@ def estimate(
 
     Raises InvalidPose naming the first bad sample.
     """
-    if method == "smoother":
-        if window is not None or window_samples is not None:
-            raise ValueError("method='smoother' takes lag and smoothing, not window or window_samples")
-        from .smoother import smooth
+    from .smoother import check_method, smooth
 
+    check_method(method, window, window_samples, lag, smoothing)
+    if method == "smoother":
         return smooth(t, p, q, mode, lag=lag, smoothing=smoothing, quat_order=quat_order, max_gap=max_gap,
                       min_samples=min_samples, valid=valid)
-    if method != "window":
-        raise ValueError(f"method must be 'window' or 'smoother', not {method!r}")
-    if lag is not None or smoothing is not None:
-        raise ValueError("lag and smoothing apply to method='smoother'")
     win = Window.of(window, mode, max_gap, 3 if min_samples is None else min_samples, window_samples)
     keys, p, q, present = check_arrays(t, p, q, quat_order, valid)
     n = len(keys)

@@ -21,7 +21,7 @@ from .smoother_back import estimate_row
 from .smoother_kernel import I_C_LEN, I_END, I_NEXT, I_OPEN, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
 from .smoother_model import N
 from .timebase import beyond, edge_resolution, span
-from .validation import QUAT_NORM_TOLERANCE, check_quat_order, to_wxyz
+from .validation import QUAT_NORM_TOLERANCE, check_quat_order, finite_number, to_wxyz
 
 METHODS = ("window", "smoother")
 DEFAULT_LAG = 0.06
@@ -39,11 +39,14 @@ class Smoothing:
     min_samples: int
 
     @classmethod
-    def of(cls, lag=None, smoothing=None, max_gap=None, min_samples=None) -> "Smoothing":
-        """Validated settings: lag (s, ≥ 0; 0 is the causal filter), smoothing (T_position, T_orientation) s."""
+    def of(cls, lag=None, smoothing=None, max_gap=None, min_samples=None, mode="centered") -> "Smoothing":
+        """Validated settings: lag (s, ≥ 0; causal mode is lag 0, the filter alone), smoothing (T_position,
+        T_orientation) s."""
+        if mode not in ("centered", "causal"):
+            raise ValueError(f"mode must be 'centered' or 'causal', not {mode!r}")
         min_samples = MIN_SAMPLES if min_samples is None else min_samples
         lag = DEFAULT_LAG if lag is None else lag
-        if not _number(lag) or lag < 0:
+        if not finite_number(lag) or lag < 0:
             raise ValueError(f"lag must be a number of seconds >= 0, not {lag!r}")
         smoothing = DEFAULT_SMOOTHING if smoothing is None else smoothing
         try:
@@ -51,15 +54,25 @@ class Smoothing:
         except (TypeError, ValueError):
             raise ValueError(f"smoothing must be two time scales (position, orientation) in seconds, not {smoothing!r}") from None
         for name, v in (("position", tp), ("orientation", to)):
-            if not _number(v) or v <= 0:
+            if not finite_number(v) or v <= 0:
                 raise ValueError(f"smoothing {name} must be a positive number of seconds, not {v!r}")
         max_gap = default_max_gap(lag) if max_gap is None else max_gap
-        if not _number(max_gap) or max_gap <= 0:
+        if not finite_number(max_gap) or max_gap <= 0:
             raise ValueError(f"max_gap must be a positive number of seconds, not {max_gap!r}")
         if not (isinstance(min_samples, (int, np.integer)) and not isinstance(min_samples, bool) and min_samples >= MIN_SAMPLES):
             raise ValueError(f"min_samples must be an integer >= {MIN_SAMPLES} for the smoother (a cubic per axis and the noise), "
                              f"not {min_samples!r}")
-        return cls(float(lag), float(tp), float(to), float(max_gap), int(min_samples))
+        return cls(0.0 if mode == "causal" else float(lag), float(tp), float(to), float(max_gap), int(min_samples))
+
+
+def check_method(method, window=None, window_samples=None, lag=None, smoothing=None) -> None:
+    """The method is one of METHODS and is given only its own settings (ValueError naming what is not)."""
+    if method not in METHODS:
+        raise ValueError(f"method must be 'window' or 'smoother', not {method!r}")
+    if method == "smoother" and (window is not None or window_samples is not None):
+        raise ValueError("method='smoother' takes lag and smoothing, not window or window_samples")
+    if method == "window" and (lag is not None or smoothing is not None):
+        raise ValueError("lag and smoothing apply to method='smoother'")
 
 
 SETTLE = 50  # time scales after which a segment's start no longer shows (measured: 1e-9 of scale at 40, 1e-11 at 50)
@@ -75,10 +88,6 @@ def settle_time(smoothing=None, lag=None) -> float:
 def default_max_gap(lag: float) -> float:
     """A longer step restarts the smoother: its lag, and at least 0.1 s."""
     return max(float(lag), 0.1)
-
-
-def _number(v) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
 @njit(cache=True)
@@ -160,9 +169,7 @@ class MultiSmoother:
 
     def __init__(self, slots: int, lag=None, smoothing=None, *, mode: str = "centered", ns: bool = False,
                  quat_order: str = "wxyz", max_gap=None, min_samples: int | None = None, capacity: int = 64):
-        if mode not in ("centered", "causal"):
-            raise ValueError(f"mode must be 'centered' or 'causal', not {mode!r}")
-        cfg = Smoothing.of(0.0 if mode == "causal" else lag, smoothing, max_gap, min_samples)
+        cfg = Smoothing.of(lag, smoothing, max_gap, min_samples, mode)
         check_quat_order(quat_order)
         self.settings, self.ns, self.quat_order = cfg, ns, quat_order
         self.lag, self.max_gap, self.min_samples = cfg.lag, cfg.max_gap, cfg.min_samples

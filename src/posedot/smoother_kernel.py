@@ -26,39 +26,28 @@ from numba import njit
 
 from .smoother_model import N, predict_cov, quat_exp_right, quat_log_between, smoother_gain, start_cov, transition, update_cov
 
-# per-sample ring columns: filtered position chain (4×3), nominal q, filtered ω α ζ (3×3), the innovations (2×3),
-# the corrections K ν (4×3 each), RTS gains to the next sample (4×4 each), K (4 each), the filter's error
-# covariance from the measurement noise alone C_f (4×4 each), the step h, the noise scales, the pose as given
+
+def _blocks(*sizes):
+    """Where consecutive blocks of these sizes start, and (last) where they end."""
+    starts, at = [], 0
+    for size in sizes:
+        starts.append(at)
+        at += size
+    return (*starts, at)
+
+
 NN = N * N
-PF = 0
-QF = PF + 3 * N
-OF = QF + 4
-NU = OF + 3 * (N - 1)
-DP = NU + 6
-DO = DP + 3 * N
-GP = DO + 3 * N
-KG = GP + 2 * NN
-CF = KG + 2 * N
-HH = CF + 2 * NN
-LAM = HH + 1
-RAW = LAM + 2
-N_RING = RAW + 7
-# per-slot float state: P_f and C_f of both chains, the scales' sums, σ² cached, the frozen step, and the frozen
-# gains G, C_f, K and S
-S_PF = 0
-S_CF = S_PF + 2 * NN
-S_LAM = S_CF + 2 * NN
-S_VAR = S_LAM + 4
-S_H = S_VAR + 2 * N
-S_G = S_H + 1
-S_CFZ = S_G + 2 * NN
-S_K = S_CFZ + 2 * NN
-S_S = S_K + 2 * N
-S_HREF = S_S + 2
-S_HMEAN = S_HREF + 1
-N_SLOT_F = S_HMEAN + 1
+# per-sample ring columns: filtered position chain (N×3), nominal q, filtered ω α ζ ((N-1)×3), the innovations
+# (2×3), the corrections K ν (N×3 each), RTS gains to the next sample (N×N each), K (N each), the filter's error
+# covariance from the measurement noise alone C_f (N×N each), the step h, the noise scales, the pose as given
+PF, QF, OF, NU, DP, DO, GP, KG, CF, HH, LAM, RAW, N_RING = _blocks(
+    3 * N, 4, 3 * (N - 1), 6, 3 * N, 3 * N, 2 * NN, 2 * N, 2 * NN, 1, 2, 7)
+# per-slot float state: P_f and C_f of both chains, the scales' sums, σ² cached, the covariance's step, the frozen
+# gains G, C_f, K and S, the reference step and the steps' running mean
+S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S, S_HREF, S_HMEAN, N_SLOT_F = _blocks(
+    2 * NN, 2 * NN, 4, 2 * N, 1, 2 * NN, 2 * NN, 2 * N, 2, 1, 1)
 # per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
-# σ cache's lag (-1: none)
+# the freeze's epoch (σ tabled under it), the segment open
 I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_EPOCH, I_OPEN = range(8)
 N_SLOT_I = 8
 N_WORK = 16

@@ -9,7 +9,7 @@ import numpy as np
 from .batch import Estimates
 from .errors import InvalidPose
 from .multistream import MultiStreamingEstimator, rejection
-from .smoother import MultiSmoother
+from .smoother import MultiSmoother, Smoothing, check_method
 from .validation import check_quat_order, to_wxyz
 from .windows import Window
 
@@ -70,21 +70,15 @@ class StreamingEstimator:
         smoothing: tuple[float, float] | None = None,
     ):
         check_quat_order(quat_order)
+        check_method(method, window, window_samples, lag, smoothing)
         self.method = method
         if method == "smoother":
-            if window is not None or window_samples is not None:
-                raise ValueError("method='smoother' takes lag and smoothing, not window or window_samples")
-            checked = MultiSmoother(0, lag, smoothing, mode=mode, max_gap=max_gap, min_samples=min_samples)
-            self.window, self.window_samples, self.max_gap = checked.window, 0, checked.max_gap
-            min_samples = checked.min_samples
-        elif method == "window":
-            if lag is not None or smoothing is not None:
-                raise ValueError("lag and smoothing apply to method='smoother'")
+            cfg = Smoothing.of(lag, smoothing, max_gap, min_samples, mode)
+            self.window, self.window_samples, self.max_gap, min_samples = cfg.lag, 0, cfg.max_gap, cfg.min_samples
+        else:
             win = Window.of(window, mode, max_gap, 3 if min_samples is None else min_samples, window_samples)
             self.window, self.window_samples, self.max_gap = win.seconds, win.samples, win.max_gap
             min_samples = win.min_samples
-        else:
-            raise ValueError(f"method must be 'window' or 'smoother', not {method!r}")
         self.lag, self.smoothing = lag, smoothing
         self.mode = mode
         self.quat_order = quat_order

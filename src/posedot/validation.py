@@ -36,6 +36,11 @@ def to_wxyz(q, quat_order: str) -> np.ndarray:
     return np.asarray(q)[..., [3, 0, 1, 2]] if quat_order == "xyzw" else q
 
 
+def finite_number(v) -> bool:
+    """v is a finite real number (a bool is not one), as the settings of windows and the smoother take."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
 def check_arrays(t, p, q, quat_order: str = "wxyz", present=None):
     """Validate a pose sequence; return (keys, p, q as unit wxyz, present mask).
 

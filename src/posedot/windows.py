@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .timebase import edge_resolution, span
+from .validation import finite_number
 
 MODES = ("centered", "causal")
 DEFAULT_WINDOW = 0.1
@@ -52,13 +53,12 @@ class Window:
             seconds, samples, gap_default = float("nan"), int(n), SAMPLE_WINDOW_MAX_GAP
         else:
             window = DEFAULT_WINDOW if window is None else window
-            if not (isinstance(window, (int, float, np.floating, np.integer)) and not isinstance(window, bool)
-                    and np.isfinite(window) and window > 0):
+            if not (finite_number(window) and window > 0):
                 raise ValueError(f"window must be a positive number of seconds, not {window!r}")
             seconds, samples, gap_default = float(window), 0, float(window)
         if max_gap is None:
             max_gap = gap_default
-        if not (isinstance(max_gap, (int, float, np.floating, np.integer)) and np.isfinite(max_gap) and max_gap > 0):
+        if not (finite_number(max_gap) and max_gap > 0):
             raise ValueError(f"max_gap must be a positive number of seconds, not {max_gap!r}")
         return cls(seconds, samples, mode, float(max_gap), int(min_samples))
 
