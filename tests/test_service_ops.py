@@ -1,5 +1,6 @@
 """Running the service as a lab would: the serve command, settings, signals, a router network."""
 
+import json
 import os
 import signal
 import subprocess
@@ -42,6 +43,9 @@ def test_serve_command_drains_and_flushes_centred_estimates_on_a_signal(tmp_path
     alive = lambda: [r for r in client.liveliness().get("posedot/@alive/proc1") if r.ok]  # noqa: E731
     try:
         wait_for(alive, timeout=30, what="the service's liveliness token")
+        healthy = lambda: any(json.loads(r.ok.payload.to_string())["health"] == "ok"  # noqa: E731
+                              for r in client.get("posedot/@status", timeout=2.0) if r.ok)
+        wait_for(healthy, timeout=300, what="the kernels compiled (cold when the caches are)")
         out = Collector(client, "posedot/*/state")
         settle(client)
         t, p, q = _poses(50)
