@@ -66,3 +66,72 @@ def test_sigma_is_zero_for_noise_free_quadratics():
     est = posedot.estimate(t, p, q, window=0.2)
     ok = est.valid & (est.n > 3)
     assert np.nanmax(est.sigma_v[ok]) < 1e-6 and np.nanmax(est.sigma_omega[ok]) < 1e-9
+
+
+def _skew(u):
+    return np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+
+
+def _solve_reference(y, u, q):
+    """The window solution in matrix form, as the docstrings of posedot.solve and posedot.uncertainty
+    state it: least squares on the 7 channels, the body frame, then σ by first-order propagation."""
+    A = np.stack([np.ones_like(u), u, u * u], axis=1)
+    beta, *_ = np.linalg.lstsq(A, y, rcond=None)
+    n = len(u)
+    res = y - A @ beta
+    cov = res.T @ res / (n - 3)
+    Ginv = np.linalg.inv(A.T @ A)
+    w, x, yq, z = q
+    R = np.array([[1 - 2 * (yq * yq + z * z), 2 * (x * yq - w * z), 2 * (x * z + w * yq)],
+                  [2 * (x * yq + w * z), 1 - 2 * (x * x + z * z), 2 * (yq * z - w * x)],
+                  [2 * (x * z - w * yq), 2 * (yq * z + w * x), 1 - 2 * (x * x + yq * yq)]])
+    E = np.array([[-x, w, z, -yq], [-yq, -z, w, x], [-z, yq, -x, w]])
+    v, a_reg = R.T @ beta[1, :3], 2 * R.T @ beta[2, :3]
+    om, al = 2 * E @ beta[1, 3:], 4 * E @ beta[2, 3:]
+    z0, z0dd = q @ beta[1, 3:], 2 * q @ beta[2, 3:]
+    c11, c22, c12, c10, c20 = Ginv[1, 1], 4 * Ginv[2, 2], 2 * Ginv[1, 2], Ginv[0, 1], 2 * Ginv[0, 2]
+    th = 4 * E @ cov[3:, 3:] @ E.T
+    pb = R.T @ cov[:3, :3] @ R
+    V, W = _skew(v), _skew(om)
+    J, Ja = 0.5 * W - z0 * np.eye(3), 0.5 * _skew(al) - z0dd * np.eye(3)
+    K = _skew(a_reg) + V @ J - W @ V
+    d = np.diag
+    var_v = d(pb) * c11 + d(V @ th @ V.T)
+    var_om = d(th) * c11 + d(J @ th @ J.T) + 2 * c10 * d(J @ th)
+    var_al = d(th) * c22 + d(Ja @ th @ Ja.T) + 2 * c20 * d(Ja @ th)
+    var_a = (d(pb) * c22 + d(W @ pb @ W.T) * c11 - 2 * c12 * d(W @ pb) + d(V @ th @ V.T) * c11
+             + d(K @ th @ K.T) + 2 * c10 * d(V @ th @ K.T))
+    a = a_reg - np.cross(om, v)
+    sig = [np.sqrt(np.maximum(var, 0)) for var in (var_v, var_om, var_a, var_al)]
+    return np.concatenate([v, om, a, al, beta[1, :3], 2 * beta[2, :3], *sig])
+
+
+def test_the_compiled_solution_equals_its_matrix_form():
+    """posedot.solve writes every term out in scalars; here each window is solved again with numpy's
+    least squares and the σ formulas in matrix form (h = 1, times about the target). 1e-9 of scale."""
+    from posedot.layout import N_FEATURES, N_OUT
+    from posedot.regression import direct_sums
+    from posedot.solve import solve_windows
+
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        n = int(rng.integers(4, 40))
+        u = np.sort(rng.uniform(-1, 1, n))
+        rates = rng.normal(0, 3, (3, 3))
+        p = rates[0] + np.outer(u, rates[1]) + np.outer(u * u, rates[2]) + rng.normal(0, 0.01, (n, 3))
+        axis = rng.normal(0, 1, 3) + np.outer(u, rng.normal(0, 2, 3)) + rng.normal(0, 0.01, (n, 3))
+        q = quat.from_rotvec(axis)
+        q *= np.sign(q @ q[n // 2])[:, None]
+        x = np.concatenate([p, q], axis=1)
+        i = n // 2
+        keys = u - u[i]
+        sums = np.empty((1, N_FEATURES))
+        direct_sums(keys, 1.0, x, 0, n, i, 1.0, sums[0])
+        out = np.empty((1, N_OUT))
+        solve_windows(sums, np.zeros(1), x[i:i + 1, 3:].copy(), 1.0, 3, out)
+        ref = _solve_reference(x - x[i], keys, x[i, 3:])
+        got = out[0, :-1]
+        for k in range(10):  # each output's 3 components against that output's scale
+            r, g = ref[3 * k:3 * k + 3], got[3 * k:3 * k + 3]
+            assert np.max(np.abs(g - r)) <= 1e-9 * max(np.max(np.abs(r)), 1e-12), (trial, k, g, r)
+        assert out[0, -1] == 1.0

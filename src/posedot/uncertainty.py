@@ -4,7 +4,17 @@ The residuals give the per-sample covariance of the position channels (Σp) and 
 quaternion channels (Σq); Cov(coefficients) = Σ ⊗ G⁻¹, whose entries arrive here as c11
 (velocity), c22 (acceleration) and the cross terms c12, c10, c20. Quaternion noise enters as a
 body-frame rotation vector δθ (δq = ½ q ⊙ [0, δθ], Σθ = 4 E Σq Eᵀ), both through the fitted
-rates and through the measured q_t used to rotate them.
+rates and through the measured q_t used to rotate them. With Σb = Rᵀ Σp R, V = [v]×, W = [ω]×:
+
+- var v = diag(Σb) c11 + diag(V Σθ Vᵀ)
+- var ω = diag(Σθ) c11 + diag(J Σθ Jᵀ) + 2 c10 diag(J Σθ),        J = ½ W − z0 I
+- var α = diag(Σθ) c22 + diag(J' Σθ J'ᵀ) + 2 c20 diag(J' Σθ),     J' = ½ [α]× − z0'' I
+- var a = diag(Σb) c22 + diag(W Σb Wᵀ) c11 − 2 c12 diag(W Σb) + diag(V Σθ Vᵀ) c11
+          + diag(K Σθ Kᵀ) + 2 c10 diag(V Σθ Kᵀ),                    K = ∂a/∂δθ = [a_reg]× + V J − W V
+
+Every term is written out in scalars (skew forms in closed form, K = [a_reg − z0 v]× + ½ ω vᵀ
+− v ωᵀ + ½ (v·ω) I from [v]×[ω]× = ω vᵀ − (v·ω) I): no scratch matrices, a few hundred flops
+(tests/test_uncertainty.py checks it against the matrix form above).
 """
 
 from __future__ import annotations
@@ -15,49 +25,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
-def _skew(v, s):
-    s[0, 0] = 0.0
-    s[0, 1] = -v[2]
-    s[0, 2] = v[1]
-    s[1, 0] = v[2]
-    s[1, 1] = 0.0
-    s[1, 2] = -v[0]
-    s[2, 0] = -v[1]
-    s[2, 1] = v[0]
-    s[2, 2] = 0.0
-
-
-@njit(cache=True)
-def _mul(a, b, out):
-    for i in range(a.shape[0]):
-        for j in range(b.shape[1]):
-            acc = 0.0
-            for k in range(a.shape[1]):
-                acc += a[i, k] * b[k, j]
-            out[i, j] = acc
-
-
-@njit(cache=True)
-def _diag_asbt(a, s, b, i):
-    """(A S Bᵀ)[i, i]."""
-    acc = 0.0
-    for j in range(a.shape[1]):
-        for k in range(b.shape[1]):
-            acc += a[i, j] * s[j, k] * b[i, k]
-    return acc
-
-
-@njit(cache=True)
-def _diag_as(a, s, i):
-    """(A S)[i, i]."""
-    acc = 0.0
-    for j in range(a.shape[1]):
-        acc += a[i, j] * s[j, i]
-    return acc
-
-
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _sigma(var):
     if var != var:  # no residual degrees of freedom
         return np.nan
@@ -65,54 +33,106 @@ def _sigma(var):
 
 
 @njit(cache=True, inline="always")
-def propagate_sigma(o, R, E, cov_p, cov_q, v, om, al, a_reg, z0, z0dd, c11, c22, c12, c10, c20, work):
-    """σ of v, ω, a, α into o[18:30] (see the module's docstring); work: nine 3×3/3×4 scratch arrays."""
-    tmp34, tmp33, s_th, s_pb, Vx, Wx, J_om, J_al, K = work
-    _mul(E, cov_q, tmp34)
+def _skew_quad(u0, u1, u2, s00, s01, s02, s11, s12, s22):
+    """diag([u]× S [u]×ᵀ) and diag([u]× S) of a symmetric S."""
+    q0 = u2 * u2 * s11 - 2.0 * u1 * u2 * s12 + u1 * u1 * s22
+    q1 = u2 * u2 * s00 - 2.0 * u0 * u2 * s02 + u0 * u0 * s22
+    q2 = u1 * u1 * s00 - 2.0 * u0 * u1 * s01 + u0 * u0 * s11
+    l0 = u1 * s02 - u2 * s01
+    l1 = u2 * s01 - u0 * s12
+    l2 = u0 * s12 - u1 * s02
+    return q0, q1, q2, l0, l1, l2
+
+
+@njit(cache=True, inline="always")
+def _row_quad(k0, k1, k2, s00, s01, s02, s11, s12, s22):
+    """k S kᵀ of a row k and a symmetric S."""
+    return (k0 * k0 * s00 + k1 * k1 * s11 + k2 * k2 * s22
+            + 2.0 * (k0 * k1 * s01 + k0 * k2 * s02 + k1 * k2 * s12))
+
+
+@njit(cache=True, inline="always")
+def _row_form(r0, r1, r2, k0, k1, k2, s00, s01, s02, s11, s12, s22):
+    """r S kᵀ of rows r, k and a symmetric S."""
+    return (r0 * (s00 * k0 + s01 * k1 + s02 * k2) + r1 * (s01 * k0 + s11 * k1 + s12 * k2)
+            + r2 * (s02 * k0 + s12 * k1 + s22 * k2))
+
+
+@njit(cache=True, inline="always")
+def _sym4_apply(c, e):
+    """C e of a symmetric 4×4 C (its 10 entries 00, 01, 02, 03, 11, 12, 13, 22, 23, 33) and a 4-vector e."""
+    return (c[0] * e[0] + c[1] * e[1] + c[2] * e[2] + c[3] * e[3],
+            c[1] * e[0] + c[4] * e[1] + c[5] * e[2] + c[6] * e[3],
+            c[2] * e[0] + c[5] * e[1] + c[7] * e[2] + c[8] * e[3],
+            c[3] * e[0] + c[6] * e[1] + c[8] * e[2] + c[9] * e[3])
+
+
+@njit(cache=True, inline="always")
+def _dot4(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+
+
+@njit(cache=True, inline="always")
+def _theta_cov(q, cq):
+    """Σθ = 4 E Σq Eᵀ, the 6 entries (00, 01, 02, 11, 12, 22) of a symmetric 3×3."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    e0, e1, e2 = (-x, w, z, -y), (-y, -z, w, x), (-z, y, -x, w)  # the rows of E(q): Im(q̄ ⊙ ·)
+    t0, t1, t2 = _sym4_apply(cq, e0), _sym4_apply(cq, e1), _sym4_apply(cq, e2)
+    return (4.0 * _dot4(e0, t0), 4.0 * _dot4(e1, t0), 4.0 * _dot4(e2, t0), 4.0 * _dot4(e1, t1),
+            4.0 * _dot4(e2, t1), 4.0 * _dot4(e2, t2))
+
+
+@njit(cache=True, inline="always")
+def _body_cov(R, c):
+    """Σb = Rᵀ Σp R of a row-major R and a symmetric Σp (00, 01, 02, 11, 12, 22): its 6 entries."""
+    # columns of Σp R
+    m0 = (c[0] * R[0] + c[1] * R[3] + c[2] * R[6], c[1] * R[0] + c[3] * R[3] + c[4] * R[6], c[2] * R[0] + c[4] * R[3] + c[5] * R[6])
+    m1 = (c[0] * R[1] + c[1] * R[4] + c[2] * R[7], c[1] * R[1] + c[3] * R[4] + c[4] * R[7], c[2] * R[1] + c[4] * R[4] + c[5] * R[7])
+    m2 = (c[0] * R[2] + c[1] * R[5] + c[2] * R[8], c[1] * R[2] + c[3] * R[5] + c[4] * R[8], c[2] * R[2] + c[4] * R[5] + c[5] * R[8])
+    return (R[0] * m0[0] + R[3] * m0[1] + R[6] * m0[2], R[0] * m1[0] + R[3] * m1[1] + R[6] * m1[2],
+            R[0] * m2[0] + R[3] * m2[1] + R[6] * m2[2], R[1] * m1[0] + R[4] * m1[1] + R[7] * m1[2],
+            R[1] * m2[0] + R[4] * m2[1] + R[7] * m2[2], R[2] * m2[0] + R[5] * m2[1] + R[8] * m2[2])
+
+
+@njit(cache=True, inline="always")
+def propagate_sigma(o, R, q, cov_p, cov_q, v, om, al, a_reg, z0, z0dd, c11, c22, c12, c10, c20):
+    """σ of v, ω, a, α into o[18:30] (see the module's docstring). R: R(q) row-major (9), q: the target's
+    unit quaternion, cov_p (6) and cov_q (10): the residual covariances' upper triangles, row by row;
+    v, om, al, a_reg: 3-tuples."""
+    t00, t01, t02, t11, t12, t22 = _theta_cov(q, cov_q)
+    b00, b01, b02, b11, b12, b22 = _body_cov(R, cov_p)
+    th_d = (t00, t11, t22)
+    pb_d = (b00, b11, b22)
+    vq0, vq1, vq2, vl0, vl1, vl2 = _skew_quad(v[0], v[1], v[2], t00, t01, t02, t11, t12, t22)
+    wq0, wq1, wq2, wl0, wl1, wl2 = _skew_quad(om[0], om[1], om[2], t00, t01, t02, t11, t12, t22)
+    aq0, aq1, aq2, al0, al1, al2 = _skew_quad(al[0], al[1], al[2], t00, t01, t02, t11, t12, t22)
+    pq0, pq1, pq2, pl0, pl1, pl2 = _skew_quad(om[0], om[1], om[2], b00, b01, b02, b11, b12, b22)
+    vq, wq, wl, aq, alq, pq, pl = (vq0, vq1, vq2), (wq0, wq1, wq2), (wl0, wl1, wl2), (aq0, aq1, aq2), (al0, al1, al2), \
+        (pq0, pq1, pq2), (pl0, pl1, pl2)
+    # K = [g]× + ½ ω vᵀ − v ωᵀ + ½ (v·ω) I, with g = a_reg − z0 v
+    g0, g1, g2 = a_reg[0] - z0 * v[0], a_reg[1] - z0 * v[1], a_reg[2] - z0 * v[2]
+    half_vw = 0.5 * (v[0] * om[0] + v[1] * om[1] + v[2] * om[2])
+    skew_g = ((0.0, -g2, g1), (g2, 0.0, -g0), (-g1, g0, 0.0))
+    skew_v = ((0.0, -v[2], v[1]), (v[2], 0.0, -v[0]), (-v[1], v[0], 0.0))
     for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for m in range(4):
-                acc += tmp34[i, m] * E[j, m]
-            s_th[i, j] = 4.0 * acc
-    _mul(cov_p, R, tmp33)  # s_pb = Rᵀ Σp R
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for m in range(3):
-                acc += R[m, i] * tmp33[m, j]
-            s_pb[i, j] = acc
-    _skew(v, Vx)
-    _skew(om, Wx)
-    _skew(al, J_al)
-    for i in range(3):
-        for j in range(3):
-            J_om[i, j] = 0.5 * Wx[i, j]
-            J_al[i, j] *= 0.5
-        J_om[i, i] -= z0
-        J_al[i, i] -= z0dd
-    _skew(a_reg, K)  # K = ∂a/∂δθ = [a_reg]× + Vx J_om - Wx Vx
-    _mul(Vx, J_om, tmp33)
-    for i in range(3):
-        for j in range(3):
-            K[i, j] += tmp33[i, j]
-    _mul(Wx, Vx, tmp33)
-    for i in range(3):
-        for j in range(3):
-            K[i, j] -= tmp33[i, j]
-    for i in range(3):
-        vx_th_vx = _diag_asbt(Vx, s_th, Vx, i)
-        var_v = s_pb[i, i] * c11 + vx_th_vx
-        var_om = s_th[i, i] * c11 + _diag_asbt(J_om, s_th, J_om, i) + 2 * c10 * _diag_as(J_om, s_th, i)
-        var_al = s_th[i, i] * c22 + _diag_asbt(J_al, s_th, J_al, i) + 2 * c20 * _diag_as(J_al, s_th, i)
-        var_a = (
-            s_pb[i, i] * c22
-            + _diag_asbt(Wx, s_pb, Wx, i) * c11
-            - 2 * c12 * _diag_as(Wx, s_pb, i)
-            + vx_th_vx * c11
-            + _diag_asbt(K, s_th, K, i)
-            + 2 * c10 * _diag_asbt(Vx, s_th, K, i)
-        )
+        k0 = skew_g[i][0] + 0.5 * om[i] * v[0] - v[i] * om[0]
+        k1 = skew_g[i][1] + 0.5 * om[i] * v[1] - v[i] * om[1]
+        k2 = skew_g[i][2] + 0.5 * om[i] * v[2] - v[i] * om[2]
+        if i == 0:
+            k0 += half_vw
+        elif i == 1:
+            k1 += half_vw
+        else:
+            k2 += half_vw
+        r = skew_v[i]
+        kk = _row_quad(k0, k1, k2, t00, t01, t02, t11, t12, t22)
+        vk = _row_form(r[0], r[1], r[2], k0, k1, k2, t00, t01, t02, t11, t12, t22)
+        var_v = pb_d[i] * c11 + vq[i]
+        j_om = 0.25 * wq[i] - z0 * wl[i] + z0 * z0 * th_d[i]  # diag(J Σθ Jᵀ)
+        var_om = th_d[i] * c11 + j_om + 2.0 * c10 * (0.5 * wl[i] - z0 * th_d[i])
+        j_al = 0.25 * aq[i] - z0dd * alq[i] + z0dd * z0dd * th_d[i]
+        var_al = th_d[i] * c22 + j_al + 2.0 * c20 * (0.5 * alq[i] - z0dd * th_d[i])
+        var_a = pb_d[i] * c22 + pq[i] * c11 - 2.0 * c12 * pl[i] + vq[i] * c11 + kk + 2.0 * c10 * vk
         o[18 + i] = _sigma(var_v)
         o[21 + i] = _sigma(var_om)
         o[24 + i] = _sigma(var_a)
