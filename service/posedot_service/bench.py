@@ -26,6 +26,7 @@ import msgpack
 import numpy as np
 import zenoh
 
+from .bench_knee import KNEES, knee
 from .zconfig import zenoh_config
 
 
@@ -226,6 +227,10 @@ def main(args) -> int:
     if not args.warmup >= 0:
         print(f"posedot bench service: --warmup must be zero or more seconds, not {args.warmup}", file=sys.stderr)
         return 2
+    unknown = sorted(set(args.case or ()) - set(CASES) - set(KNEES) - {"puts"})
+    if unknown:
+        print(f"posedot bench service: no case {', '.join(unknown)}; the cases are {', '.join([*CASES, 'puts', *KNEES])}", file=sys.stderr)
+        return 2
     quick = args.quick
     results: dict = {}
     if not args.case or "puts" in args.case:
@@ -233,6 +238,9 @@ def main(args) -> int:
         for where, c in cost.items():
             print(f"puts, {'one subscriber' if where == 'subscribed' else 'no subscriber'}: plain {c['plain']:.2f} us, "
                   f"advanced (cache 1000) {c['advanced']:.2f} us a put", flush=True)
+    for name in KNEES:
+        if args.case and name in args.case:  # only when asked: each steps through many runs
+            results[name] = knee(name, repeat, args.warmup, 1.0 if quick else (args.duration or 3.0), _run)
     for name, case in CASES.items():
         if args.case and name not in args.case:
             continue

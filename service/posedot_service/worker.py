@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 import posedot
-from posedot.multistream import rejection
+from posedot.samples import rejection
 
 from .queries import rows_to_estimates
 from .ros2_output import Ros2Output

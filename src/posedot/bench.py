@@ -66,7 +66,12 @@ def bench_streaming(repeat: int, quick: bool) -> dict:
     }
 
 
+BATCH_WINDOWS = (11, 21, 31, 51, 101, 201)  # samples: the issue's range, at 1 kHz
+
+
 def bench_batch(repeat: int, quick: bool) -> dict:
+    """posedot's batch on one thread and on all, beside savgol_filter (d1 + d2 of the 7 channels on a
+    uniform grid: the anchor), interleaved, at each window of BATCH_WINDOWS samples."""
     from scipy.signal import savgol_filter
 
     n = 100_000 if quick else 1_000_000
@@ -75,15 +80,15 @@ def bench_batch(repeat: int, quick: bool) -> dict:
     tr = truth(t)
     p, q = tr["p"], tr["q"]
     x = np.concatenate([p, q], axis=1)
-    out = {"poses": n, "rate_hz": rate, "windows": {}}
-    for window in (0.1, 0.02):
-        length = int(round(window * rate)) | 1  # savgol: odd window of the same span
+    threads = numba.get_num_threads()
+    out = {"poses": n, "rate_hz": rate, "threads": threads, "windows": {}}
+    for length in BATCH_WINDOWS:
+        window = (length - 1) / rate  # the same span: length samples on the grid
 
         def ours(window=window):
             estimate(t, p, q, window=window)
 
         def ours_one_thread(window=window):
-            threads = numba.get_num_threads()
             numba.set_num_threads(1)
             try:
                 estimate(t, p, q, window=window)
@@ -95,9 +100,8 @@ def bench_batch(repeat: int, quick: bool) -> dict:
             savgol_filter(x, length, 2, deriv=2, delta=1 / rate, axis=0)
 
         m = _median_times({"posedot": ours, "posedot_1": ours_one_thread, "savgol": savgol}, repeat)
-        out["windows"][f"{window:g}"] = {
-            "samples": length,
-            "threads": numba.get_num_threads(),
+        out["windows"][str(length)] = {
+            "window_s": window,
             "posedot_s": m["posedot"],
             "posedot_1thread_s": m["posedot_1"],
             "savgol_s": m["savgol"],
@@ -218,14 +222,12 @@ def main(args) -> int:
         print(f"  window {k:>5} samples: {v:7.2f} us")
     print(f"  max/min: {s['max_over_min']:.3f}")
     b = result["batch"]
-    print(f"batch, {b['poses']} poses (median of {repeat}):")
-    for w, r in b["windows"].items():
-        print(
-            f"  window {w} s ({r['samples']} samples): posedot {r['posedot_s']:.3f} s on {r['threads']} threads, "
-            f"{r['posedot_1thread_s']:.3f} s on 1 (non-uniform t, full estimate with sigma); "
-            f"savgol_filter {r['savgol_s']:.3f} s (uniform grid, d1+d2 of 7 channels); "
-            f"ratio savgol/posedot {r['ratio_savgol_over_posedot']:.2f} ({r['ratio_savgol_over_posedot_1thread']:.2f} on 1 thread)"
-        )
+    print(f"batch, {b['poses']} poses at {b['rate_hz']:g} Hz, s (median of {repeat}); posedot: non-uniform t, the full "
+          f"estimate with sigma; savgol_filter: uniform grid, d1 + d2 of 7 channels; ratio = savgol / posedot:")
+    for length, r in b["windows"].items():
+        print(f"  {length:>4} samples: posedot {r['posedot_1thread_s']:.3f} on 1 thread, {r['posedot_s']:.3f} on {b['threads']}; "
+              f"savgol {r['savgol_s']:.3f}; ratio {r['ratio_savgol_over_posedot_1thread']:.2f} on 1 thread, "
+              f"{r['ratio_savgol_over_posedot']:.2f} on {b['threads']}")
     sm = result["smoother"]
     u = sm["us_per_pose"]
     print(f"smoother (default lag 0.06 s) beside the window (0.02 s), us per pose, {sm['poses']} poses at {sm['rate_hz']:g} Hz:")

@@ -171,7 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeat", type=int, default=5, help="runs per figure; the median is quoted (default 5)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke test")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
-    b.add_argument("--case", action="append", metavar="NAME", help="service: run only this case (repeatable; default: all)")
+    b.add_argument("--case", action="append", metavar="NAME", help="service: run only this case (repeatable; default: all but the knees): per_pose_36k, per_pose_100k, "
+                        "frames_300k, latency_20k, puts, knee_per_pose, knee_frames (the rate stepped to the highest with zero loss)")
     b.add_argument("--duration", type=float, metavar="S", help="service: seconds of load per run, instead of each case's own")
     b.add_argument("--warmup", type=float, default=1.0, metavar="S",
                    help="service: seconds of load before the measured ones, left out of the latency figures (default 1)")

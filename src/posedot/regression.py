@@ -96,7 +96,7 @@ def direct_sums(keys, unit, x, lo, hi, i, inv_h, out):
 DIRECT_MAX = 64
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def is_narrow(keys, unit, lo, hi, h, narrow_n):
     """A window spanning less than half the nominal one: h = window / 2 seconds, or fewer
     than narrow_n samples for a sample window (narrow_n > 0); and of at most DIRECT_MAX samples."""

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .multistream import sample_problem
 from .regression import N_OUT, OUT_VALID
+from .samples import sample_problem
 from .smoother_back import estimate_row
 from .smoother_kernel import I_C_LEN, I_END, I_NEXT, I_OPEN, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
 from .smoother_model import N

@@ -8,7 +8,8 @@ import numpy as np
 
 from .batch import Estimates
 from .errors import InvalidPose
-from .multistream import MultiStreamingEstimator, rejection
+from .multistream import MultiStreamingEstimator
+from .samples import rejection
 from .smoother import MultiSmoother, Smoothing, check_method
 from .validation import check_quat_order, to_wxyz
 from .windows import Window
