@@ -300,6 +300,10 @@ def test_block_policy_pushes_back_instead_of_dropping(lab):
     (_, status), = get(client, "posedot/@status")[0]
     assert status["queue"]["dropped"] == 0
     assert status["processing_latency_ms"]["samples"] == 200
+    stages = status["worker_us_per_pose"]  # where the worker's time went, per pose decoded
+    assert stages["poses"] == 200
+    assert set(stages) == {"take", "decode", "estimate", "publish", "keep", "cycle", "poses"}
+    assert all(stages[k] > 0 for k in ("decode", "estimate", "publish", "keep"))
 
 
 def test_status_latency_since_counts_only_later_arrivals(lab):

@@ -26,7 +26,7 @@ import msgpack
 import numpy as np
 import zenoh
 
-from .bench_knee import KNEES, knee
+from .bench_knee import KNEES, knee, stages
 from .zconfig import zenoh_config
 
 
@@ -166,6 +166,7 @@ def _run(case: dict, through_service: bool, warmup: float, history_dir: str = ""
         "processing_ms_p99": status["processing_latency_ms"].get("p99") if status else None,
         "processing_samples": status["processing_latency_ms"]["samples"] if status else None,
         "disk_dropped_rows": status["counters"].get("history_disk_dropped_rows", 0) if status else None,  # kept in memory only
+        "worker_us_per_pose": status.get("worker_us_per_pose") if status else None,  # over the run, warm-up included
     }
 
 
@@ -254,7 +255,8 @@ def main(args) -> int:
             for mode in runs:
                 with tempfile.TemporaryDirectory() as tmp:
                     runs[mode].append(_run(case, mode != "raw", args.warmup, tmp if mode == "durable" else ""))
-        med = {mode: {k: statistics.median([r[k] for r in rs if r[k] is not None] or [float("nan")]) for k in rs[0]} for mode, rs in runs.items()}
+        med = {mode: {k: statistics.median([r[k] for r in rs if r[k] is not None] or [float("nan")]) for k in rs[0] if k != "worker_us_per_pose"}
+           for mode, rs in runs.items()}
         med["ratio_received_per_s"] = med["service"]["received_per_s"] / med["raw"]["received_per_s"]
         med["ratio_durable_received_per_s"] = med["durable"]["received_per_s"] / med["raw"]["received_per_s"]
         med["case"] = case
@@ -270,7 +272,8 @@ def main(args) -> int:
             f"with the history on disk {d['received_per_s']:.0f}/s, lost {d['lost']:.0f} (queue drops {d['queue_dropped']}), "
             f"p50 {d['latency_ms_p50']:.2f} ms, p99 {d['latency_ms_p99']:.2f} ms (in the service: p50 {_ms(d['processing_ms_p50'])}, "
             f"p99 {_ms(d['processing_ms_p99'])} {_spread(runs['durable'])}); ratio {med['ratio_durable_received_per_s']:.2f}; "
-            f"rows kept in memory only, past the disk writer's backlog: {d['disk_dropped_rows']:.0f}",
+            f"rows kept in memory only, past the disk writer's backlog: {d['disk_dropped_rows']:.0f}; "
+            f"the worker's us a pose (on disk): {stages(runs['durable'])}",
             flush=True,
         )
     if args.json:

@@ -44,7 +44,7 @@ def knee(name: str, repeat: int, warmup: float, duration: float, run_case) -> di
         for side, rs in runs.items():
             med = {k: statistics.median([r[k] for r in rs if r.get(k) is not None] or [float("nan")]) for k in _KEYS}
             med["holds"] = holds(med, rate)
-            med["runs"] = [{k: r.get(k) for k in _KEYS} for r in rs]
+            med["runs"] = [{k: r.get(k) for k in (*_KEYS, "worker_us_per_pose")} for r in rs]
             step[side] = med
             failed[side] = 0 if med["holds"] else failed[side] + 1
             if med["holds"]:
@@ -59,6 +59,15 @@ def knee(name: str, repeat: int, warmup: float, duration: float, run_case) -> di
     return out
 
 
+def stages(runs: list) -> str:
+    """The worker's µs a pose per stage, medians over the runs."""
+    got = [r["worker_us_per_pose"] for r in runs if r.get("worker_us_per_pose")]
+    if not got:
+        return "n/a"
+    keys = [k for k in got[0] if k != "poses"]
+    return ", ".join(f"{k} {statistics.median(g[k] for g in got if g[k] is not None):.2f}" for k in keys)
+
+
 def _rate(r) -> str:
     return "none of the rates" if r is None else f"{r:,.0f} poses/s"
 
@@ -70,5 +79,6 @@ def _line(name: str, step: dict) -> str:
             m = step[side]
             parts.append(f"{side} received {m['received_per_s']:,.0f}/s, lost {m['lost']:.0f}, p50 {m['latency_ms_p50']:.1f} ms"
                          f"{' (in the service p99 %.2f ms)' % m['processing_ms_p99'] if side == 'service' and m['processing_ms_p99'] == m['processing_ms_p99'] else ''}"
-                         f" -> {'holds' if m['holds'] else 'does not hold'};")
+                         f" -> {'holds' if m['holds'] else 'does not hold'}"
+                         f"{'; worker us a pose: ' + stages(m['runs']) if side == 'service' else ''};")
     return " ".join(parts)

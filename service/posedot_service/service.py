@@ -33,7 +33,7 @@ from .status import status_reply
 from .store import Store
 from .warmup import warm_up
 from .watchdog import Watchdog
-from .worker import Worker
+from .worker import WORKER_STAGES, Worker
 
 log = logging.getLogger("posedot.service")
 _FOLD_EVERY = 0.05  # seconds between history folds (on their own thread)
@@ -65,6 +65,7 @@ class Service(Worker):
         self.on_failure = None  # called with the reason once the service is unhealthy (posedot serve exits then)
         self.latency: deque = deque(maxlen=100_000)  # seconds from a sample's arrival to the last put of the cycle that took it
         self.arrival: deque = deque(maxlen=100_000)  # each of those samples' arrival (wall time)
+        self.stages = dict.fromkeys(WORKER_STAGES + ("poses",), 0.0)  # the worker's seconds per stage, since start
         self.started = time.time()
         self._put_done: float | None = None  # when the current cycle's last put (zenoh, frame or ROS 2) returned
         self._next_idle_check = 0.0

@@ -46,6 +46,13 @@ def history_status(service) -> dict:
     return out
 
 
+def worker_stages(stages: dict) -> dict:
+    """The worker's time per pose and stage since start, in µs (a stage's wall time over the poses decoded)."""
+    poses = stages["poses"]
+    out = {k: (1e6 * v / poses if poses else None) for k, v in stages.items() if k != "poses"}
+    return {**out, "poses": int(poses)}
+
+
 def status_reply(service, since: float | None = None, lock_timeout: float | None = None) -> dict:
     """The processing latency of the last 100k samples, or of those that arrived since then (Unix s).
 
@@ -99,6 +106,7 @@ def status_reply(service, since: float | None = None, lock_timeout: float | None
         "history": history_status(service),
         "group": group_status,
         "processing_latency_ms": {**percentiles(lat), "first_arrival_s": float(arrival.min()) if len(arrival) else None},
+        "worker_us_per_pose": worker_stages(service.stages),
         "counters": dict(service.counters),
         "bodies": bodies,
     }

@@ -22,6 +22,9 @@ from .store import EST_WIDTH, POSE_WIDTH
 log = logging.getLogger("posedot.service")
 _NAP_MIN, _NAP_BUSY, _NAP_SPARSE, _NAP_IDLE = 50e-6, 200e-6, 2e-3, 10e-3  # naps when the worker finds no input (s)
 _CYCLE_BYTES = 256 * 1024  # payload bytes per worker cycle: ~4000 poses, or ~40 frames of 100 bodies
+#: where the worker's time goes (@status worker_us_per_pose): taking samples from zenoh, decoding them, the
+#: estimators, publishing (numbering, ownership, packing, puts), keeping (history, raw poses), the rest of a cycle
+WORKER_STAGES = ("take", "decode", "estimate", "publish", "keep", "cycle")
 
 
 class Worker:
@@ -41,7 +44,9 @@ class Worker:
         while True:
             beat("worker")
             stopping = not self._running.is_set()  # read before taking: stop() undeclares the subscribers first
+            t0 = time.perf_counter()
             taken, dropped, oversized = q.take(stamp_id)
+            self.stages["take"] += time.perf_counter() - t0
             if dropped:
                 self.counters["dropped_queue"] += dropped
             if oversized:
@@ -90,9 +95,14 @@ class Worker:
         Returns when the cycle's last put returned (its end, if it put nothing): where its samples' latency ends.
         """
         self._put_done = None
+        clock = time.perf_counter
+        t0 = clock()
         self.outputs.poll_matching(time.monotonic())  # before publishing, even after idling; a pass reads 32 keys a cycle
         self.group.poll(self._republish)
+        t1 = clock()
         chunks = self.decoder.decode(items)
+        self.stages["decode"] += clock() - t1
+        self.stages["cycle"] += t1 - t0
         for ns in (False, True):
             if chunks[ns]:
                 parts = chunks[ns] if len(chunks[ns]) > 1 else None
@@ -102,10 +112,12 @@ class Worker:
                     slots, t, P, Q, valid = (np.concatenate([c[k] for c in parts]) for k in range(5))
                 self._estimate(slots, t, P, Q, valid)
         done = self._put_done or time.time()
+        t2 = clock()
         self.bodies.after_cycle(time.monotonic(), done)
         if done >= self._next_idle_check:
             self._next_idle_check = done + 1.0
             self._evict_idle(done)
+        self.stages["cycle"] += clock() - t2
         return done
 
     def _evict_idle(self, now: float) -> None:
@@ -128,17 +140,25 @@ class Worker:
             log.info("body %s evicted: no sample for %g s", track.name, self.settings.history.idle_timeout)
 
     def _estimate(self, slots, t, P, Q, valid) -> None:
+        clock, stages = time.perf_counter, self.stages
+        stages["poses"] += len(t)
         for k, mode in enumerate(self.settings.estimator.modes):
+            t0 = clock()
             out_slots, est, codes = self.engines.get(mode, t.dtype.kind == "i", len(self.bodies)).push(slots, t, P, Q, valid)
+            stages["estimate"] += clock() - t0
             self._publish(mode, out_slots, est)
             if k == 0:
                 first_codes = codes  # every mode sees the same samples and rejects the same
+        t0 = clock()
         self._account(slots, t, P, Q, valid, first_codes)  # once, after every put: the puts wait for nothing it does
+        stages["keep"] += clock() - t0
 
     def _publish(self, mode: str, slots: np.ndarray, est: posedot.Estimates) -> None:
         """Puts each estimate where someone listens, and keeps it for the history."""
         if len(est) == 0:
             return
+        clock = time.perf_counter
+        t0 = clock()
         bodies = self.bodies
         bodies.estimated += np.bincount(slots, minlength=len(bodies.estimated))  # np.add.at costs ~9 µs a call
         seq = bodies.sequence(mode, slots)
@@ -149,7 +169,10 @@ class Worker:
             ros = est if allowed is None else est.take(np.flatnonzero(allowed))
             self.ros.publish([bodies.by_slot[b] for b in (slots if allowed is None else slots[allowed]).tolist()], ros)
             self._put_done = time.time()
+        t1 = clock()
         self.store.add_estimates(mode, slots, est, seq)
+        self.stages["publish"] += t1 - t0
+        self.stages["keep"] += clock() - t1
 
     def _account(self, slots, t, P, Q, valid, codes) -> None:
         """Rejections per body and reason; the accepted poses (and dropouts) into the raw history."""
