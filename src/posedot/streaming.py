@@ -8,8 +8,10 @@ import numpy as np
 
 from .batch import Estimates
 from .errors import InvalidPose
-from .multistream import MultiStreamingEstimator, rejection
-from .smoother import MultiSmoother, Smoothing, check_method
+from .multistream import rejection
+from .onepose import OneBodySmoother, OneBodyWindow, pose_numbers
+from .rowview import ROW, RowEstimates
+from .smoother import Smoothing, check_method
 from .validation import check_quat_order, to_wxyz
 from .windows import Window
 
@@ -29,7 +31,12 @@ class Rejection:
 
 @dataclass
 class StreamUpdate:
-    """What one push produced: the estimates that became complete, and any rejections."""
+    """What one push produced: the estimates that became complete, and any rejections.
+
+    From push(), estimates is a RowEstimates (an Estimates whose fields are
+    views of one rows array, made when first read) and accepted is shared and
+    read-only.
+    """
 
     estimates: Estimates
     rejected: list[Rejection] = field(default_factory=list)
@@ -82,15 +89,35 @@ class StreamingEstimator:
         self.lag, self.smoothing = lag, smoothing
         self.mode = mode
         self.quat_order = quat_order
+        self._xyzw = quat_order == "xyzw"
         self.min_samples = min_samples
         self._ns: bool | None = None  # fixed by the first well-formed pose
-        self._engine: MultiStreamingEstimator | None = None
+        self._engine: OneBodyWindow | OneBodySmoother | None = None
         self._count = 0  # samples pushed, accepted or not
+        self._settings = {"window": self.window, "mode": mode, "window_samples": self.window_samples, "method": method}
 
     # -- public API -------------------------------------------------------------
     def push(self, t, p, q) -> StreamUpdate:
-        """Add one pose; return the estimates that became complete."""
-        return self.push_many([t], [p], [q])
+        """Add one pose; return the estimates that became complete.
+
+        The estimates are a RowEstimates (fields made when first read) and
+        accepted a shared read-only array; same results as push_many.
+        """
+        engine = self._engine
+        pose = None if engine is None else pose_numbers(t, p, q, self._ns, self._xyzw)
+        if pose is None:  # the first pose (it fixes the time type), and any the checks below must name
+            return self.push_many([t], [p], [q])
+        index = self._count
+        self._count += 1
+        rows = engine.push_one(*pose)
+        if rows is not None:
+            return StreamUpdate(RowEstimates.of(rows, self._ns, self._settings), [], _ACCEPTED)
+        nothing = RowEstimates.of(_NO_ROWS, self._ns, self._settings)
+        code = engine.code()
+        if not code:
+            return StreamUpdate(nothing, [], _ACCEPTED)
+        reason, msg = rejection(code, t, np.array(pose[1:4]), np.array(pose[4:]))
+        return StreamUpdate(nothing, [Rejection(index, _plain(t), reason, msg)], _REFUSED)
 
     def push_many(self, t, p, q) -> StreamUpdate:
         """Add poses in time order; same result as pushing them one by one, in one compiled pass."""
@@ -139,12 +166,12 @@ class StreamingEstimator:
     def _engine_for(self, ns: bool):
         if self._engine is None and self.method == "smoother":
             self._ns = ns
-            self._engine = MultiSmoother(1, self.lag, self.smoothing, mode=self.mode, ns=ns, quat_order=self.quat_order,
-                                         max_gap=self.max_gap, min_samples=self.min_samples)
+            self._engine = OneBodySmoother(lag=self.lag, smoothing=self.smoothing, mode=self.mode, ns=ns,
+                                           quat_order=self.quat_order, max_gap=self.max_gap, min_samples=self.min_samples)
         if self._engine is None:
             self._ns = ns
-            self._engine = MultiStreamingEstimator(
-                1, window=None if self.window_samples else self.window, mode=self.mode, ns=ns,
+            self._engine = OneBodyWindow(
+                window=None if self.window_samples else self.window, mode=self.mode, ns=ns,
                 window_samples=self.window_samples or None, quat_order=self.quat_order,
                 max_gap=self.max_gap, min_samples=self.min_samples, capacity=64,
             )
@@ -229,6 +256,12 @@ def _check_structure(t, p, q):
     if qv.shape != (4,):
         raise InvalidPose("shape", f"q must hold 4 numbers, got {qv.size}")
     return key, ns, pv, qv
+
+
+# what push() of one pose shares between its results: nothing that can change
+_ACCEPTED, _REFUSED, _NO_ROWS = np.ones(1, bool), np.zeros(1, bool), np.zeros((0, ROW))
+for _a in (_ACCEPTED, _REFUSED, _NO_ROWS):
+    _a.setflags(write=False)
 
 
 def _plain(t):
