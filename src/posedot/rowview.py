@@ -68,10 +68,7 @@ class RowEstimates(Estimates):
         """The estimates of rows (k, ROW), their times int64 ns (ns) or float seconds; settings: window, mode,
         window_samples, method."""
         est = object.__new__(cls)
-        d = est.__dict__
-        d.update(settings)
-        d["_rows"] = rows
-        d["_ns"] = ns
+        est.__dict__ = {**settings, "_rows": rows, "_ns": ns}
         return est
 
 
