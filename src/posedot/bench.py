@@ -31,38 +31,45 @@ def _median_times(funcs: dict, repeat: int) -> dict:
 
 
 def bench_streaming(repeat: int, quick: bool) -> dict:
+    """µs per StreamingEstimator.push, pose by pose at 1 kHz in steady state: the window method at windows of
+    10 / 100 / 1000 samples (centred: flat in the window), and both methods in both modes (window 0.02 s, the
+    smoother's default lag). Each run pushes the same poses into a fresh estimator filled first; the cases
+    run interleaved, the first round a warm-up."""
     rate = 1000.0
     n = 5000 if quick else 20000
     t = jittered_times(n + 3000, rate, seed=1)
     tr = truth(t)
     rows = [(float(t[i]), tr["p"][i], tr["q"][i]) for i in range(len(t))]
 
-    def run(window):
-        s = StreamingEstimator(window=window)
-        for r in rows[:3000]:  # fill the window first: steady state only
-            s.push(*r)
-
+    def run(**kw):
         def timed():
+            s = StreamingEstimator(**kw)
+            for r in rows[:3000]:  # fill the window first: steady state only
+                s.push(*r)
+            t0 = time.perf_counter()
             for r in rows[3000:]:
                 s.push(*r)
+            return time.perf_counter() - t0
 
         return timed
 
     windows = {10: 0.01, 100: 0.1, 1000: 1.0}
-    # each run pushes the same poses into a fresh, pre-filled estimator
-    times = {k: [] for k in windows}
+    cases = {f"window_{k}": run(window=w) for k, w in windows.items()}
+    for method, kw in (("window", {"window": 0.02}), ("smoother", {"method": "smoother"})):
+        for mode in ("centered", "causal"):
+            cases[f"{method}_{mode}"] = run(mode=mode, **kw)
+    times = {k: [] for k in cases}
     for _ in range(repeat + 1):
-        for k, w in windows.items():
-            f = run(w)
-            t0 = time.perf_counter()
-            f()
-            times[k].append(time.perf_counter() - t0)
-    per_pose = {k: statistics.median(v[1:]) / n * 1e6 for k, v in times.items()}
+        for k, f in cases.items():
+            times[k].append(f())
+    us = {k: statistics.median(v[1:]) / n * 1e6 for k, v in times.items()}
+    per_pose = {k: us[f"window_{k}"] for k in windows}
     return {
         "poses": n,
         "rate_hz": rate,
         "us_per_pose": per_pose,
         "max_over_min": max(per_pose.values()) / min(per_pose.values()),
+        "us_per_push": {k: v for k, v in us.items() if not k[len("window_"):].isdigit()},
     }
 
 
@@ -213,10 +220,14 @@ def main(args) -> int:
         "csv": bench_csv(repeat, args.quick),
     }
     s = result["streaming"]
-    print(f"streaming, per pose (median of {repeat}, {s['poses']} poses at {s['rate_hz']:g} Hz):")
+    print(f"streaming, us per StreamingEstimator.push, pose by pose (median of {repeat}, {s['poses']} poses at "
+          f"{s['rate_hz']:g} Hz):")
     for k, v in s["us_per_pose"].items():
         print(f"  window {k:>5} samples: {v:7.2f} us")
     print(f"  max/min: {s['max_over_min']:.3f}")
+    u = s["us_per_push"]
+    print(f"  window 0.02 s: centred {u['window_centered']:.2f}, causal {u['window_causal']:.2f} us; "
+          f"smoother (lag 0.06 s): centred {u['smoother_centered']:.2f}, causal {u['smoother_causal']:.2f} us")
     b = result["batch"]
     print(f"batch, {b['poses']} poses (median of {repeat}):")
     for w, r in b["windows"].items():

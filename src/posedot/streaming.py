@@ -33,9 +33,9 @@ class Rejection:
 class StreamUpdate:
     """What one push produced: the estimates that became complete, and any rejections.
 
-    From push(), estimates is a RowEstimates (an Estimates whose fields are
-    views of one rows array, made when first read) and accepted is shared and
-    read-only.
+    From push() of a well-formed pose (after the stream's first), estimates
+    is a RowEstimates (an Estimates whose fields are views of one array of
+    rows, made when first read) and accepted is shared and read-only.
     """
 
     estimates: Estimates
@@ -98,10 +98,10 @@ class StreamingEstimator:
 
     # -- public API -------------------------------------------------------------
     def push(self, t, p, q) -> StreamUpdate:
-        """Add one pose; return the estimates that became complete.
+        """Add one pose; return the estimates that became complete (as push_many, to the bit).
 
-        The estimates are a RowEstimates (fields made when first read) and
-        accepted a shared read-only array; same results as push_many.
+        A well-formed pose after the first takes one compiled call (onepose);
+        see StreamUpdate for what it returns.
         """
         engine = self._engine
         pose = None if engine is None else pose_numbers(t, p, q, self._ns, self._xyzw)
