@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 _DECLINED = 1  # any code but 0: hand the payload to the generic decoder
@@ -38,6 +39,18 @@ def _store_be64(typingctx, arr, index, bits):
         builder.store(builder.bswap(args[2]), ptr, align=1)
         return context.get_dummy_value()
     return types.void(arr, types.intp, types.uint64), codegen
+
+
+@intrinsic
+def _copy_bytes(typingctx, dst, dst_at, src, src_at, count):
+    """dst[dst_at:dst_at + count] = src[src_at:src_at + count] of two uint8 arrays that do not overlap: one memcpy
+    (numba's slice assignment copies element by element: ~0.4 ns a byte, most of a packed state message's cost)."""
+    def codegen(context, builder, signature, args):
+        d = context.make_array(signature.args[0])(context, builder, args[0]).data
+        s = context.make_array(signature.args[2])(context, builder, args[2]).data
+        cgutils.raw_memcpy(builder, builder.gep(d, [args[1]]), builder.gep(s, [args[3]]), args[4], 1)
+        return context.get_dummy_value()
+    return types.void(dst, types.intp, src, types.intp, types.intp), codegen
 
 
 @njit(cache=True, inline="always")
