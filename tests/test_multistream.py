@@ -22,8 +22,8 @@ def _bodies(k=5, n=400, seed=0):
 
 @pytest.mark.parametrize("mode", ["centered", "causal"])
 @pytest.mark.parametrize("ns", [False, True])
-@pytest.mark.parametrize("chunk", [97, 5000])  # 5000: one push, its window solves on all threads
-def test_multi_equals_one_estimator_per_body(mode, ns, chunk):
+@pytest.mark.parametrize("chunk,parallel", [(97, True), (5000, True), (5000, False)])  # 5000: one push, solved on all
+def test_multi_equals_one_estimator_per_body(mode, ns, chunk, parallel):                # threads, or (the service's) on one
     bodies = _bodies()
     if ns:
         bodies = [(np.round(t * 1e9).astype(np.int64), p, q) for t, p, q in bodies]
@@ -42,7 +42,7 @@ def test_multi_equals_one_estimator_per_body(mode, ns, chunk):
             stream.append((r[0] + (1 if ns else 1e-6), r[1], r[2], r[3] * 3, True))  # far from unit: rejected
         elif u < 0.03:
             stream.append((r[0], r[1], r[2], r[3], True))  # repeated time: rejected
-    multi = MultiStreamingEstimator(len(bodies), window=0.05, mode=mode, ns=ns, capacity=16)  # small: it must grow
+    multi = MultiStreamingEstimator(len(bodies), window=0.05, mode=mode, ns=ns, capacity=16, parallel=parallel)  # small: grows
     got = {b: [] for b in range(len(bodies))}
     codes_all = []
     for a in range(0, len(stream), chunk):

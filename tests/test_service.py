@@ -41,6 +41,8 @@ def lab(tmp_path):
         service.start()
         client = zenoh.open(config(connect=endpoint(port)))
         settle(client)
+        # the kernels compiled: a test's poses wait in the queue until then, longer than its own waits on a cold cache
+        wait_for(lambda: service.health == "ok", timeout=300, what="the kernels compiled")
         made.append((service, srv_session, client))
         return service, client
 

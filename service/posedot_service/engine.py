@@ -23,8 +23,11 @@ class Engines:
                 engine = MultiSmoother(max(8, bodies), e.lag, e.smoothing, mode=mode, ns=ns, max_gap=e.max_gap,
                                        min_samples=e.min_samples)
             else:
+                # solves on the worker's thread: numba's OpenMP pool spins between cycles on the cores zenoh's
+                # threads and the other processes need (frames offered at 450-600k poses/s: 301-443k/s received on
+                # one thread against 231-235k/s on two, bench service --case knee_frames, single runs)
                 engine = MultiStreamingEstimator(max(8, bodies), **e.window_kwargs(), mode=mode, ns=ns, quat_order="wxyz",
-                                                 max_gap=e.max_gap, min_samples=e.min_samples)
+                                                 max_gap=e.max_gap, min_samples=e.min_samples, parallel=False)
             self._engines[(mode, ns)] = engine
         elif engine.slots < bodies:
             engine.add_slots(max(bodies, 2 * engine.slots) - engine.slots)

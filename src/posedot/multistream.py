@@ -31,15 +31,19 @@ class MultiStreamingEstimator:
     Bodies are integer slots 0..slots-1. push() takes poses of any bodies in
     arrival order and returns the estimates that became complete, with the
     slot of each, and a rejection code per pose (see REASONS; 0 accepted).
+    parallel: a push of PARALLEL_ROWS estimates or more solves them on all of
+    numba's threads; False keeps every solve on the caller's thread (a service
+    sharing its cores, where the pool's idle workers spin on them).
     """
 
     def __init__(self, slots: int, window: float | None = None, mode: str = "centered", *, ns: bool = False,
                  window_samples: int | None = None, quat_order: str = "wxyz", max_gap: float | None = None,
-                 min_samples: int = 3, capacity: int = 256):
+                 min_samples: int = 3, capacity: int = 256, parallel: bool = True):
         win = Window.of(window, mode, max_gap, min_samples, window_samples)
         check_quat_order(quat_order)
         self.window, self.window_samples, self.max_gap = win.seconds, win.samples, win.max_gap
         self.mode, self.ns, self.quat_order, self.min_samples = mode, ns, quat_order, min_samples
+        self.parallel = parallel
         self._h = win.scale
         self._unit = 1e-9 if ns else 1.0
         back_n, fwd_n, narrow_n = win.counts()
@@ -124,7 +128,7 @@ class MultiStreamingEstimator:
         else:
             body, key, xx, sums, delta, count = (np.concatenate(c) for c in zip(*parts))
         rows = np.empty((len(key), N_OUT))
-        if len(key) >= PARALLEL_ROWS:  # big cycles (frames of many bodies): every core
+        if self.parallel and len(key) >= PARALLEL_ROWS:  # big cycles (frames of many bodies): every core
             solve_windows_parallel(sums, delta, np.ascontiguousarray(xx[:, 3:]), self._h, self.min_samples, rows, numba.get_num_threads())
         elif len(key):
             solve_windows(sums, delta, np.ascontiguousarray(xx[:, 3:]), self._h, self.min_samples, rows)
