@@ -16,9 +16,9 @@ from .layout import N_CHANNELS, N_FEATURES, N_OUT, N_PAIRS, OUT_VALID, OUTPUTS, 
 from .solve import DEGENERATE_DET, solve_row, solve_windows, solve_windows_parallel  # noqa: F401
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def add_features(u, y, w, out):
-    """out += w * features of one sample (local time u, local values y[7])."""
+    """out += w * features of one sample (local time u, local values y: 7 of them, an array or a tuple)."""
     u2 = u * u
     out[0] += w
     out[1] += w * u
@@ -30,8 +30,15 @@ def add_features(u, y, w, out):
         out[Y0 + 3 * c] += yc
         out[Y0 + 3 * c + 1] += yc * u
         out[Y0 + 3 * c + 2] += yc * u2
-    for k in range(N_PAIRS):
-        out[YY0 + k] += w * y[PAIR_I[k]] * y[PAIR_J[k]]
+    k = YY0
+    for i in range(3):
+        for j in range(i, 3):
+            out[k] += w * y[i] * y[j]
+            k += 1
+    for i in range(3, 7):
+        for j in range(i, 7):
+            out[k] += w * y[i] * y[j]
+            k += 1
 
 
 @njit(cache=True, inline="always")

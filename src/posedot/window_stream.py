@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .layout import N_CHANNELS, N_FEATURES, Y0, YY0
-from .regression import direct_sums, is_narrow
+from .layout import N_FEATURES
+from .regression import add_features, direct_sums, is_narrow
 from .samples import _OK, sample_problem
 from .timebase import beyond
 
@@ -28,30 +28,9 @@ N_STATE = 10
 @njit(cache=True, inline="always")
 def _accumulate(kb, unit, xb, j, anchor_key, ax, inv_h, w, out):
     """out += w * the features of sample j about (anchor_key, ax)."""
-    u = (kb[j] - anchor_key) * unit * inv_h
-    u2 = u * u
-    out[0] += w
-    out[1] += w * u
-    out[2] += w * u2
-    out[3] += w * u2 * u
-    out[4] += w * u2 * u2
     y = (xb[j, 0] - ax[0], xb[j, 1] - ax[1], xb[j, 2] - ax[2], xb[j, 3] - ax[3], xb[j, 4] - ax[4],
          xb[j, 5] - ax[5], xb[j, 6] - ax[6])
-    for c in range(N_CHANNELS):
-        k = Y0 + 3 * c
-        yc = w * y[c]
-        out[k] += yc
-        out[k + 1] += yc * u
-        out[k + 2] += yc * u2
-    k = YY0
-    for i in range(3):
-        for jj in range(i, 3):
-            out[k] += w * y[i] * y[jj]
-            k += 1
-    for i in range(3, 7):
-        for jj in range(i, 7):
-            out[k] += w * y[i] * y[jj]
-            k += 1
+    add_features((kb[j] - anchor_key) * unit * inv_h, y, w, out)
 
 
 @njit(cache=True, inline="always")
