@@ -53,6 +53,10 @@ STREAM = ["tests/test_streaming.py"]
 # the focused tests of each mutated module, quick and most telling first (pytest -x stops at the first failure)
 TESTS = {
     "regression": CORE + STREAM,
+    "solve": CORE + STREAM,
+    "uncertainty": CORE,
+    "window_stream": ["tests/test_robustness.py", "tests/test_window_edges.py", *STREAM, "tests/test_multistream.py"],
+    "samples": ["tests/test_robustness.py", "tests/test_window_edges.py", *STREAM, "tests/test_multistream.py"],
     "timebase": CORE + STREAM,
     "windows": CORE + STREAM,
     "batch": CORE,
