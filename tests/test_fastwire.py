@@ -184,3 +184,18 @@ def test_frames_the_fast_path_must_not_misread(bodies):
         _assert_same(fast, generic)
     if isinstance(generic, InvalidPose) or any(not isinstance(k, str) for k in bodies):
         assert fast is None
+
+
+def test_packing_refuses_a_copy_past_its_buffers():
+    """The packer copies bytes with a raw memcpy: a name table entry past the table raises, it never writes past."""
+    from posedot_service import fastpack
+
+    template = np.zeros(8, np.uint8)
+    table = np.frombuffer(b"\xa1b\xa4body\xa1b", np.uint8).copy()
+    name_at, tail_at = np.array([[0, 2]], np.int64), np.array([[2, 7]], np.int64)
+    args = (template, np.zeros(0, np.int64), np.zeros(0, np.int64), 0, np.zeros((1, 0)), np.zeros((1, 0), np.int64),
+            np.ones(1, bool), np.zeros(1, np.int64), np.zeros(1, np.int64), table)
+    flat, at = fastpack.pack_messages(*args, name_at, tail_at)
+    assert flat.tobytes() == b"\xa1b" + b"\xc3" + bytes(7) + b"\xa4body\xa1b" and at[0].tolist() == [0, 2, 17]
+    with pytest.raises(IndexError):
+        fastpack.pack_messages(*args, name_at, np.array([[2, 70]], np.int64))  # a tail 63 bytes past the table

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .msgbits import _copy_bytes, _store_be64
+from .msgbits import _store_be64, copy_bytes
 
 
 @njit(cache=True)
@@ -23,7 +23,7 @@ def _pack_rows(template, f_off, i_off, valid_at, floats, ints, valid, out):
 def _fill(out, at, template, f_off, i_off, valid_at, floats, ints, valid):
     """One message from the template at out[at:], its numbers written in place."""
     size = len(template)
-    _copy_bytes(out, at, template, 0, size)
+    copy_bytes(out, at, template, 0, size)
     for k in range(len(f_off)):
         _store_be64(out, at + f_off[k], floats[k])
     for k in range(len(i_off)):
@@ -39,13 +39,13 @@ def _pack_messages(template, f_off, i_off, valid_at, floats, ints, valid, order,
         b = slots[r]
         at[r, 0] = w
         a, n = name_at[b, 0], name_at[b, 1]
-        _copy_bytes(flat, w, table, a, n)
+        copy_bytes(flat, w, table, a, n)
         w += n
         at[r, 1] = w
         _fill(flat, w, template, f_off, i_off, valid_at, floats[r], ints[r], valid[r])
         w += size
         a, n = tail_at[b, 0], tail_at[b, 1]
-        _copy_bytes(flat, w, table, a, n)
+        copy_bytes(flat, w, table, a, n)
         w += n
         at[r, 2] = w
 

@@ -54,6 +54,14 @@ def _copy_bytes(typingctx, dst, dst_at, src, src_at, count):
 
 
 @njit(cache=True, inline="always")
+def copy_bytes(dst, dst_at, src, src_at, count):
+    """_copy_bytes within both arrays' bounds, or IndexError: a raw memcpy must never write past them."""
+    if count < 0 or dst_at < 0 or src_at < 0 or dst_at + count > len(dst) or src_at + count > len(src):
+        raise IndexError("copy_bytes: a range past its array")
+    _copy_bytes(dst, dst_at, src, src_at, count)
+
+
+@njit(cache=True, inline="always")
 def _u(buf, pos, size):
     v = np.uint64(0)
     for k in range(size):
