@@ -15,7 +15,7 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from posedot_service.disk import DiskHistory
@@ -408,6 +408,8 @@ def test_a_second_service_on_the_same_file_keeps_memory_only_and_says_why(tmp_pa
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(damage=st.lists(st.tuples(st.floats(0, 1), st.binary(min_size=1, max_size=300)), min_size=1, max_size=4),
        cut=st.one_of(st.none(), st.floats(0.05, 1)))
+@example(damage=[(0.748046875, b"$")], cut=None)  # found by a CI run: load()'s GROUP BY failed on a damaged index
+@example(damage=[(0.748046875, b"\x00")], cut=None)  # and the same index gave a chunk the body None
 def test_a_damaged_file_never_stops_the_start_and_gives_back_only_what_was_written(tmp_path_factory, damage, cut):
     path = tmp_path_factory.mktemp("damaged") / "h.sqlite3"
     disk = DiskHistory(path, 1e6, 10**6, 1 << 30)

@@ -168,15 +168,20 @@ class DiskHistory:
             return
         db = self.db
         db.text_factory = lambda b: b.decode("utf-8", "surrogateescape")  # a damaged name fails its CRC, not the read
-        groups = db.execute("SELECT kind, body, group_concat(id) FROM chunks GROUP BY kind, body").fetchall()
-        for kind, body, ids in groups:
+        groups: dict = {}
+        try:  # the table's own rows, not an index: quick_check passes some damaged indexes, which mislabel or fail
+            for chunk_id, kind, body in db.execute("SELECT id, kind, body FROM chunks NOT INDEXED"):
+                groups.setdefault((kind, body), []).append(chunk_id)
+        except sqlite3.Error:  # damaged pages past what quick_check saw: what was read before them comes back
+            self.skipped += 1
+        for (kind, body), ids in groups.items():
             parts, last = [], None
-            for chunk_id in sorted(int(i) for i in str(ids).split(",") if i.isdigit()):
+            for chunk_id in sorted(ids):
                 try:  # one row at a time: a damaged one costs itself
                     row = db.execute(f"SELECT {_COLUMNS} FROM chunks WHERE id = ?", (chunk_id,)).fetchone()
                 except sqlite3.Error:
                     row = None
-                if row is None or not _intact(row):
+                if row is None or not _intact(row) or (row[0], row[1]) != (kind, body):
                     self.skipped += 1
                     continue
                 ns, keys, rows = _arrays(row)
