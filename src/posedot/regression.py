@@ -41,31 +41,6 @@ def add_features(u, y, w, out):
             k += 1
 
 
-@njit(cache=True, inline="always")
-def next_prefix(u, y, prev, out):
-    """out = prev + features of one sample (local time u, local values y[7]): one pass, no copy."""
-    u2 = u * u
-    out[0] = prev[0] + 1.0
-    out[1] = prev[1] + u
-    out[2] = prev[2] + u2
-    out[3] = prev[3] + u2 * u
-    out[4] = prev[4] + u2 * u2
-    for c in range(N_CHANNELS):
-        k = Y0 + 3 * c
-        out[k] = prev[k] + y[c]
-        out[k + 1] = prev[k + 1] + y[c] * u
-        out[k + 2] = prev[k + 2] + y[c] * u2
-    k = YY0
-    for i in range(3):
-        for j in range(i, 3):
-            out[k] = prev[k] + y[i] * y[j]
-            k += 1
-    for i in range(3, 7):
-        for j in range(i, 7):
-            out[k] = prev[k] + y[i] * y[j]
-            k += 1
-
-
 @njit(cache=True)
 def prefix_sums(keys, unit, x, start, stop, t_anchor, x_anchor, inv_h, pre):
     """pre[k] = pre[0] + Σ features of samples start .. start+k-1, about (t_anchor, x_anchor).
@@ -78,7 +53,9 @@ def prefix_sums(keys, unit, x, start, stop, t_anchor, x_anchor, inv_h, pre):
         k = j - start
         for c in range(N_CHANNELS):
             y[c] = x[j, c] - x_anchor[c]
-        next_prefix((keys[j] - t_anchor) * unit * inv_h, y, pre[k], pre[k + 1])
+        for f in range(N_FEATURES):
+            pre[k + 1, f] = pre[k, f]
+        add_features((keys[j] - t_anchor) * unit * inv_h, y, 1.0, pre[k + 1])
 
 
 @njit(cache=True)
