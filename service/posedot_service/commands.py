@@ -6,10 +6,7 @@
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
-
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def add_service_commands(sub, positive, input_args) -> None:
@@ -107,10 +104,8 @@ def cmd_status(args) -> int:
     """For a supervisor's healthcheck, and for people: each instance's health in a line."""
     import json
 
-    from .tools import statuses
-
-    def work(session) -> int:
-        replies = [r for r in statuses(session, args.prefix) if not args.instance or r["instance"] == args.instance]
+    def work(client) -> int:
+        replies = [r for r in client.status() if not args.instance or r["instance"] == args.instance]
         if not replies:
             print(f"posedot status: no @status reply{f' from instance {args.instance!r}' if args.instance else ''}", file=sys.stderr)
             return EXIT_NO_SERVICE
@@ -123,7 +118,7 @@ def cmd_status(args) -> int:
                       f"queue {q['depth']} (dropped {q['dropped']})")
         return 0 if all(r["health"] == "ok" for r in replies) else 3
 
-    return _with_session(args, "status", work)
+    return _with_session(args, "status", work, client=True)
 
 
 def cmd_serve(args) -> int:
@@ -132,72 +127,48 @@ def cmd_serve(args) -> int:
     return serve(args.config, args.zenoh_config, args.listen, args.connect)
 
 
-class _NoService(RuntimeError):
-    pass
-
-
 EXIT_NO_SERVICE = 1
 
 
-def _with_session(args, command: str, work) -> int:
-    """Run work(session) on a client session; exit 1, naming where it looked, when no service answered within --wait."""
+def _with_session(args, command: str, work, client: bool = False) -> int:
+    """Run work(session), or work(Client) with client, on --connect/--listen/--zenoh-config (default DEFAULT_CONNECT).
+
+    Waits up to --wait seconds for a posedot service's liveliness token (prefix --prefix);
+    exit 1, naming where it looked, when none comes; 2 for a malformed endpoint or file.
+    """
+    from posedot.client import Client, ServiceUnavailable
+
     try:
-        session = _client_session(args)
-    except _NoService as exc:
+        c = Client(connect=args.connect, listen=args.listen, config=args.zenoh_config, prefix=getattr(args, "prefix", "posedot"))
+    except ServiceUnavailable as exc:  # a client (router mode) that reaches no router, a port in use, a bad file
         print(f"posedot {command}: {exc}", file=sys.stderr)
         return EXIT_NO_SERVICE
-    except ValueError as exc:  # a malformed endpoint or configuration
+    except ValueError as exc:
         print(f"posedot {command}: {exc}", file=sys.stderr)
         return 2
     try:
-        return work(session)
+        if args.wait > 0:  # not waiting: a publisher into a network where the service may come later
+            c.wait_for_service(args.wait)
+        return work(c if client else c.session)
+    except ServiceUnavailable as exc:
+        print(f"posedot {command}: {exc} (--connect ENDPOINT, --wait S)", file=sys.stderr)
+        return EXIT_NO_SERVICE
     finally:
-        session.close()
-
-
-def _client_session(args):
-    """A zenoh session for the client commands: --zenoh-config, or a peer on --connect/--listen (default DEFAULT_CONNECT).
-
-    Waits up to --wait seconds for a posedot service's liveliness token (prefix
-    --prefix), and raises _NoService, naming the endpoints tried, if none comes.
-    """
-    import zenoh
-
-    from .zconfig import check_endpoints, zenoh_config
-
-    connect = args.connect or ([] if args.listen or args.zenoh_config else [DEFAULT_CONNECT])
-    check_endpoints([*connect, *(args.listen or [])])
-    where = args.zenoh_config or ", ".join([*connect, *(f"listening on {e}" for e in args.listen or [])])
-    try:
-        session = zenoh.open(zenoh_config(file=args.zenoh_config, listen=args.listen or (), connect=connect))
-    except zenoh.ZError as exc:  # a client (router mode) that reaches no router, a port in use, a bad file
-        raise _NoService(f"cannot open a zenoh session on {where}: {exc}") from None
-    if args.wait <= 0:
-        return session  # asked not to wait: a publisher into a network where the service may come later
-    prefix = getattr(args, "prefix", "posedot")
-    deadline = time.monotonic() + args.wait
-    while not [r for r in session.liveliness().get(f"{prefix}/@alive/*", timeout=1.0) if r.ok]:
-        if time.monotonic() > deadline:
-            session.close()
-            raise _NoService(f"no posedot service ({prefix}/@alive/*) answered on {where} within {args.wait:g} s: "
-                             "is `posedot serve` running there? (--connect ENDPOINT, --wait S)")
-        time.sleep(0.2)
-    time.sleep(0.2)  # the service's token proves the route; let declarations settle before the first put or get
-    return session
+        c.close()
 
 
 def cmd_replay(args) -> int:
     from posedot.recordings import CsvError
 
-    from .tools import replay, service_input, statuses
+    from .tools import replay, service_input
 
     body = args.body or Path(args.input).stem
     read = {"quat_order": args.quat_order, "columns": args.columns, "position_unit": args.position_unit, "time_unit": args.time_unit}
 
-    def work(session) -> int:
+    def work(client) -> int:
         try:  # sent in the units and quaternion order the service reads
-            target = service_input(statuses(session)) if args.wait > 0 else None
-            sent = replay(session, args.input, body, key=args.key, speed=args.speed, loop=args.loop, format=args.format, advanced_pub=args.advanced,
+            target = service_input(client.status()) if args.wait > 0 else None
+            sent = replay(client.session, args.input, body, key=args.key, speed=args.speed, loop=args.loop, format=args.format, advanced_pub=args.advanced,
                           read=read, target=target)
         except (CsvError, ValueError) as exc:
             print(f"posedot replay: {exc}", file=sys.stderr)
@@ -205,38 +176,51 @@ def cmd_replay(args) -> int:
         print(f"posedot replay: sent {sent} poses of {body} on {args.key.replace('{body}', body)}", file=sys.stderr)
         return 0
 
-    return _with_session(args, "replay", work)
+    return _with_session(args, "replay", work, client=True)
 
 
 def cmd_query(args) -> int:
-    from .tools import query, write_messages
+    from posedot.client import QueryRefused, UnknownBody
 
-    def work(session) -> int:
-        selector, msgs, errors = query(
-            session, args.body, prefix=args.prefix, last=args.last, start=args.start, end=args.end,
-            window=args.window, mode=args.mode, limit=args.limit,
-        )
-        for e in errors:
-            print(f"posedot query: {selector}: {e}", file=sys.stderr)
-        if errors and not msgs:
-            return 2
-        if not msgs:
-            print(f"posedot query: {selector}: no estimates (is the body right, and the range inside the history?)", file=sys.stderr)
+    from .tools import write_messages
+
+    def work(client) -> int:
+        start, end = (f"now(-{args.last})", None) if args.last is not None else (args.start, args.end)
+        what = f"{args.prefix}/{args.body}"
+        try:
+            if args.window is not None:
+                states = client.estimated_states(args.body, start, end, window=args.window, mode=args.mode)
+            else:
+                states = client.states(args.body, start, end, limit=args.limit, mode=args.mode)
+        except UnknownBody as exc:
+            print(f"posedot query: {what}: no estimates: {exc}", file=sys.stderr)
             return 1
-        write_messages(msgs, args.format)
+        except QueryRefused as exc:
+            for text in exc.texts:
+                print(f"posedot query: {exc.selector}: {text}", file=sys.stderr)
+            if not exc.states:
+                return 2
+            states = exc.states
+        except ValueError as exc:  # a body name or time bound the client refused
+            print(f"posedot query: {exc}", file=sys.stderr)
+            return 2
+        if not states:
+            print(f"posedot query: {what}: no estimates (is the range inside the history?)", file=sys.stderr)
+            return 1
+        write_messages([s.message for s in states], args.format)
         return 0
 
-    return _with_session(args, "query", work)
+    return _with_session(args, "query", work, client=True)
 
 
 def cmd_watch(args) -> int:
     from .tools import watch
 
-    def work(session) -> int:
-        watch(session, prefix=args.prefix, interval=args.interval, count=args.count)
+    def work(client) -> int:
+        watch(client, interval=args.interval, count=args.count)
         return 0
 
-    return _with_session(args, "watch", work)
+    return _with_session(args, "watch", work, client=True)
 
 
 def cmd_simulate(args) -> int:

@@ -50,6 +50,7 @@ class QueryOptions:
     est_mode: str
     instant: float | None
     smoother_margin: float = 0.0  # estimate with the smoother: poses from this much before the range (settle_time)
+    method: str = "window"  # estimate: the re-estimate's method
 
     @classmethod
     def parse(cls, params, settings: Settings) -> "QueryOptions":
@@ -69,23 +70,41 @@ class QueryOptions:
         mode = get("mode")
         if mode is not None and mode not in ("centered", "causal"):
             raise ValueError(f"mode={mode!r}: expected centered or causal")
-        window, window_samples = settings.estimator.window, settings.estimator.window_samples
-        if get("window"):
-            window_samples = None
-            try:
-                window = float(get("window"))
-            except ValueError:
-                window = -1.0
-            if not (window > 0 and math.isfinite(window)):
-                raise ValueError(f"window={get('window')!r} is not a positive number of seconds")
-            if window > settings.history.max_reestimate_window:
-                raise ValueError(f"window={window:g} is over the server's max_reestimate_window of {settings.history.max_reestimate_window:g} s")
+        e = settings.estimator
+        method, window, window_samples, margin = _reestimate_method(get("method"), get("window"), settings)
         instant = parse_time(get("t")) if get("t") else None
         # with limit, the first N in time order are returned, so the cap cannot be exceeded
-        e = settings.estimator
-        margin = settle_time(e.smoothing, e.span("centered")) if e.method == "smoother" else 0.0
         return cls(time_range, limit, cap if not get("limit") else math.inf, mode, window, window_samples,
-                   mode or settings.estimator.modes[0], instant, margin)
+                   mode or e.modes[0], instant, margin, method)
+
+
+def _reestimate_method(method, window_text, settings: Settings) -> tuple:
+    """(method, window, window_samples, smoother_margin) of a re-estimate: the service's own unless asked otherwise.
+
+    window= asks for the window method; method=window without it takes the service's window
+    (0.1 s on a smoother service), method=smoother the service's lag and smoothing (the defaults on a window service).
+    """
+    e = settings.estimator
+    if method is not None and method not in ("window", "smoother"):
+        raise ValueError(f"method={method!r}: expected window or smoother")
+    if window_text and method == "smoother":
+        raise ValueError("window= is a setting of method=window; the smoother re-estimates with the service's lag and smoothing")
+    method = method or ("window" if window_text else e.method)
+    if method == "smoother":
+        own = e.method == "smoother"
+        return method, None, None, settle_time(e.smoothing if own else None, e.span("centered") if own else None)
+    window, window_samples = (e.window, e.window_samples) if e.method == "window" else (0.1, None)
+    if window_text:
+        window_samples = None
+        try:
+            window = float(window_text)
+        except ValueError:
+            window = -1.0
+        if not (window > 0 and math.isfinite(window)):
+            raise ValueError(f"window={window_text!r} is not a positive number of seconds")
+        if window > settings.history.max_reestimate_window:
+            raise ValueError(f"window={window:g} is over the server's max_reestimate_window of {settings.history.max_reestimate_window:g} s")
+    return method, window, window_samples, 0.0
 
 
 class QueryLimit(ValueError):
@@ -243,11 +262,13 @@ class Queries:
             raise QueryLimit(f"the range holds {span:.1f} s of poses, over the server's max_reestimate_span of {cap:g} s; narrow _time")
         q = np.where(present[:, None], rows[:, 3:7], [1.0, 0, 0, 0])
         e = self.settings.estimator
-        how = {"window": opts.window, "window_samples": opts.window_samples}
-        if e.method == "smoother" and opts.window is None:  # the service's own method, unless a window is asked for
-            how = e.window_kwargs()
+        own = e.method == opts.method
+        if opts.method == "smoother":
+            how = e.window_kwargs() if own else {"method": "smoother"}
+        else:
+            how = {"window": opts.window, "window_samples": opts.window_samples}
         est = posedot.estimate(keys, np.nan_to_num(rows[:, :3]), q, **how, mode=opts.est_mode, valid=present,
-                               max_gap=e.max_gap, min_samples=e.min_samples if e.method == how.get("method", "window") else None)
+                               max_gap=e.max_gap if own else None, min_samples=e.min_samples if own else None)
         secs = seconds(keys)
         if opts.instant is not None:
             cand = np.flatnonzero(present)

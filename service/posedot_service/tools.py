@@ -1,4 +1,4 @@
-"""`posedot replay` and `posedot query`: a recording into the live service, history out of it."""
+"""`posedot replay`, `query` and `watch`: a recording into the live service; its history and live table out of it (on posedot.client)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import time
 import numpy as np
 import zenoh
 
+from posedot.client import Client
 from posedot.recordings import output_columns, read_poses
 from posedot.timebase import seconds
 
@@ -84,31 +85,6 @@ def replay(session: zenoh.Session, path, body: str, key: str = "mocap/{body}/pos
     return sent
 
 
-def query(session: zenoh.Session, body: str, prefix: str = "posedot", last=None, start=None, end=None, window=None, mode=None, limit=None):
-    """Ask a running service for a body's estimates: ([state messages sorted by time], [errors])."""
-    params = []
-    if last is not None:
-        params.append(f"_time=[now(-{last})..]")
-    elif start is not None or end is not None:
-        params.append(f"_time=[{(start or '').strip()}..{(end or '').strip()}]")
-    if window is not None:
-        params.append(f"window={window:g}")
-    if mode is not None:
-        params.append(f"mode={mode}")
-    if limit is not None:
-        params.append(f"limit={limit}")
-    what = "estimate" if window is not None else "state"
-    selector = f"{prefix}/{body}/{what}" + ("?" + ";".join(params) if params else "")
-    ok, err = [], []
-    for r in session.get(selector, consolidation=zenoh.ConsolidationMode.NONE, timeout=30.0):
-        if r.ok is not None:
-            ok.append(wire.loads(r.ok.payload.to_bytes(), str(r.ok.encoding)))
-        else:
-            err.append(r.err.payload.to_string())
-    ok.sort(key=lambda m: m.get("t", m.get("t_ns")))
-    return selector, ok, err
-
-
 def write_messages(messages: list[dict], fmt: str, out=sys.stdout) -> None:
     """State messages as CSV (the columns of `posedot estimate`) or JSON lines (NaN as null)."""
     if fmt == "json":
@@ -172,12 +148,6 @@ def _norm(v) -> float:
     return math.sqrt(sum(x * x for x in vals))
 
 
-def statuses(session: zenoh.Session, prefix: str = "posedot", timeout: float = 2.0) -> list[dict]:
-    """@status of every instance that answers (consolidation NONE: zenoh would otherwise keep one)."""
-    replies = session.get(f"{prefix}/@status", consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout)
-    return [json.loads(r.ok.payload.to_string()) for r in replies if r.ok is not None]
-
-
 class _Keys:
     """Single key presses from a terminal (cbreak mode while open); nothing elsewhere."""
 
@@ -214,29 +184,23 @@ class _Keys:
         return False
 
 
-def watch(session: zenoh.Session, prefix: str = "posedot", interval: float = 0.25, count: int | None = None, out=sys.stdout,
-          keys=None) -> None:
-    """A live table, one row per body and instance, refreshed every interval seconds (count times, or until q or Ctrl-C)."""
+def watch(source, prefix: str = "posedot", interval: float = 0.25, count: int | None = None, out=sys.stdout, keys=None) -> None:
+    """A live table, one row per body and instance, refreshed every interval seconds (count times, or until q or Ctrl-C).
+
+    source: a posedot.client.Client, or a zenoh session to make one on (with prefix).
+    """
+    client = source if isinstance(source, Client) else Client(session=source, prefix=prefix)
     latest: dict = {}
-
-    def on_state(sample):
-        try:
-            m = wire.loads(sample.payload.to_bytes(), str(sample.encoding))
-            latest[m["body"]] = m
-        except Exception:  # noqa: BLE001 - a bad message must not stop the display
-            pass
-
-    sub = session.declare_subscriber(f"{prefix}/*/state", on_state)
     tty = out.isatty()
     shown = 0
     try:
-        with _Keys(keys or sys.stdin) as k:
+        with client.subscribe("*", lambda s: latest.__setitem__(s.body, s.message)), _Keys(keys or sys.stdin) as k:
             while count is None or shown < count:
-                screen = watch_table(statuses(session, prefix), latest)
+                screen = watch_table(client.status(), latest)
                 stamp = time.strftime("%H:%M:%S")
                 if tty:
                     out.write("\x1b[H\x1b[2J")
-                out.write(f"posedot watch — {prefix}/** — {stamp} (q or Ctrl-C to stop)\n{screen}\n")
+                out.write(f"posedot watch — {client.prefix}/** — {stamp} (q or Ctrl-C to stop)\n{screen}\n")
                 out.flush()
                 shown += 1
                 if count is not None and shown >= count:
@@ -245,5 +209,3 @@ def watch(session: zenoh.Session, prefix: str = "posedot", interval: float = 0.2
                     break
     except KeyboardInterrupt:
         pass
-    finally:
-        sub.undeclare()
