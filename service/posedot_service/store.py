@@ -181,10 +181,14 @@ class Store:
             sl = slice(None) if opts.time is None else poses.select(slot, opts.time)
             return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
         # estimate: raw poses around the range, re-estimated outside the lock
+        # poses past a window's reach change nothing, so the margin is generous: exactly one window left out, by
+        # rounding, the pose on its edge (the first causal estimate of a range came out of one sample fewer)
         if opts.window is None and opts.window_samples is None:  # the service's smoother
             margin = opts.smoother_margin
+        elif opts.window_samples is None:
+            margin = 1.5 * opts.window + sample_margin(poses.keys(slot), 2)
         else:
-            margin = opts.window if opts.window_samples is None else sample_margin(poses.keys(slot), opts.window_samples)
+            margin = sample_margin(poses.keys(slot), 2 * opts.window_samples + 2)
         if opts.instant is not None:
             rng = TimeRange(opts.instant - margin, opts.instant + margin)
         elif opts.time is not None:

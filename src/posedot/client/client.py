@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import time
 from datetime import datetime
 
@@ -32,7 +33,7 @@ def time_bound(value) -> str:
         return ""
     if isinstance(value, datetime):
         return repr(value.timestamp())
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
         if not math.isfinite(value):
             raise ValueError(f"time bound {value!r} is not finite")
         return repr(float(value))
@@ -51,9 +52,13 @@ def selector(prefix: str, body: str, what: str, start=None, end=None, **params) 
 
 
 def _check_body(body: str, wildcard: bool) -> None:
+    kind = "a body name or a one-chunk wildcard (*, drone$*)" if wildcard else "one body's name (no wildcard, no /)"
     if not isinstance(body, str) or not body or "/" in body or (not wildcard and any(c in body for c in "*$?#")):
-        kind = "a body name or a one-chunk wildcard such as *" if wildcard else "one body's name (no wildcard, no /)"
         raise ValueError(f"body {body!r}: expected {kind}")
+    try:
+        zenoh.KeyExpr(f"x/{body}/state")
+    except zenoh.ZError as exc:
+        raise ValueError(f"body {body!r}: expected {kind} ({exc})") from None
 
 
 class Client:
