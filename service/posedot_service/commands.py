@@ -1,4 +1,4 @@
-"""The command-line commands that talk to zenoh: serve, simulate, replay, query, watch.
+"""The command-line commands that feed or run the service: serve, simulate, replay (consumer_commands: query, watch, status, view).
 
 `posedot.cli` adds them to its parser; everything zenoh is imported when a command runs.
 """
@@ -8,6 +8,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from .client_session import client_args as _client_args
+from .client_session import with_session as _with_session
+from .consumer_commands import add_consumer_commands
+
 
 def add_service_commands(sub, positive, input_args) -> None:
     """The service's subcommands on posedot's subparsers (positive: the CLI's positive-seconds type;
@@ -15,9 +19,7 @@ def add_service_commands(sub, positive, input_args) -> None:
     _add_serve(sub, positive)
     _add_simulate(sub, positive)
     _add_replay(sub, positive, input_args)
-    _add_query(sub, positive)
-    _add_watch(sub, positive)
-    _add_status(sub)
+    add_consumer_commands(sub, positive)
 
 
 def _add_serve(sub, positive) -> None:
@@ -66,95 +68,10 @@ def _add_replay(sub, positive, input_args) -> None:
     rp.set_defaults(func=cmd_replay)
 
 
-def _add_query(sub, positive) -> None:
-    qy = sub.add_parser("query", help="ask a running service for a body's history, or re-estimate it")
-    qy.add_argument("body")
-    span = qy.add_mutually_exclusive_group()
-    span.add_argument("--last", metavar="DURATION", help="e.g. 10s, 500ms, 2m (Unix-epoch streams)")
-    span.add_argument("--from", dest="start", metavar="TIME", help="seconds in the stream's time base, RFC3339 or now(-10s)")
-    qy.add_argument("--to", dest="end", metavar="TIME")
-    qy.add_argument("--window", type=positive, help="re-estimate the range with this window (s)")
-    qy.add_argument("--mode", choices=("centered", "causal"))
-    qy.add_argument("--limit", type=int)
-    qy.add_argument("--format", choices=("csv", "json"), default="csv")
-    qy.add_argument("--prefix", default="posedot")
-    _client_args(qy)
-    qy.set_defaults(func=cmd_query)
-
-
-def _add_watch(sub, positive) -> None:
-    wt = sub.add_parser("watch", help="a live table of the bodies a running service estimates")
-    wt.add_argument("--interval", type=positive, default=0.25, help="seconds between refreshes (default 0.25)")
-    wt.add_argument("--count", type=int, help="refresh this many times, then stop (default: until Ctrl-C)")
-    wt.add_argument("--prefix", default="posedot")
-    _client_args(wt)
-    wt.set_defaults(func=cmd_watch)
-
-
-def _add_status(sub) -> None:
-    st = sub.add_parser("status", help="ask every running instance for its health: exit 0 if all are ok, 3 if one is not")
-    st.add_argument("--instance", help="only this instance (its [instance] name); empty: every one")
-    st.add_argument("--prefix", default="posedot")
-    st.add_argument("--json", action="store_true", help="print the @status replies as JSON lines")
-    _client_args(st)
-    st.set_defaults(func=cmd_status)
-
-
-def cmd_status(args) -> int:
-    """For a supervisor's healthcheck, and for people: each instance's health in a line."""
-    import json
-
-    def work(client) -> int:
-        replies = [r for r in client.status() if not args.instance or r["instance"] == args.instance]
-        if not replies:
-            print(f"posedot status: no @status reply{f' from instance {args.instance!r}' if args.instance else ''}", file=sys.stderr)
-            return EXIT_NO_SERVICE
-        for r in sorted(replies, key=lambda r: r["instance"]):
-            if args.json:
-                print(json.dumps(r))
-            else:
-                q = r["queue"]
-                print(f"{r['instance']}: {r['health']}, up {r['uptime_s']:.0f} s, {len(r['bodies'])} bodies, "
-                      f"queue {q['depth']} (dropped {q['dropped']})")
-        return 0 if all(r["health"] == "ok" for r in replies) else 3
-
-    return _with_session(args, "status", work, client=True)
-
-
 def cmd_serve(args) -> int:
     from .run import serve
 
     return serve(args.config, args.zenoh_config, args.listen, args.connect)
-
-
-EXIT_NO_SERVICE = 1
-
-
-def _with_session(args, command: str, work, client: bool = False) -> int:
-    """Run work(session), or work(Client) with client, on --connect/--listen/--zenoh-config (default DEFAULT_CONNECT).
-
-    Waits up to --wait seconds for a posedot service's liveliness token (prefix --prefix);
-    exit 1, naming where it looked, when none comes; 2 for a malformed endpoint or file.
-    """
-    from posedot.client import Client, ServiceUnavailable
-
-    try:
-        c = Client(connect=args.connect, listen=args.listen, config=args.zenoh_config, prefix=getattr(args, "prefix", "posedot"))
-    except ServiceUnavailable as exc:  # a client (router mode) that reaches no router, a port in use, a bad file
-        print(f"posedot {command}: {exc}", file=sys.stderr)
-        return EXIT_NO_SERVICE
-    except ValueError as exc:
-        print(f"posedot {command}: {exc}", file=sys.stderr)
-        return 2
-    try:
-        if args.wait > 0:  # not waiting: a publisher into a network where the service may come later
-            c.wait_for_service(args.wait)
-        return work(c if client else c.session)
-    except ServiceUnavailable as exc:
-        print(f"posedot {command}: {exc} (--connect ENDPOINT, --wait S)", file=sys.stderr)
-        return EXIT_NO_SERVICE
-    finally:
-        c.close()
 
 
 def cmd_replay(args) -> int:
@@ -177,50 +94,6 @@ def cmd_replay(args) -> int:
         return 0
 
     return _with_session(args, "replay", work, client=True)
-
-
-def cmd_query(args) -> int:
-    from posedot.client import QueryRefused, UnknownBody
-
-    from .tools import write_messages
-
-    def work(client) -> int:
-        start, end = (f"now(-{args.last})", None) if args.last is not None else (args.start, args.end)
-        what = f"{args.prefix}/{args.body}"
-        try:
-            if args.window is not None:
-                states = client.estimated_states(args.body, start, end, window=args.window, mode=args.mode)
-            else:
-                states = client.states(args.body, start, end, limit=args.limit, mode=args.mode)
-        except UnknownBody as exc:
-            print(f"posedot query: {what}: no estimates: {exc}", file=sys.stderr)
-            return 1
-        except QueryRefused as exc:
-            for text in exc.texts:
-                print(f"posedot query: {exc.selector}: {text}", file=sys.stderr)
-            if not exc.states:
-                return 2
-            states = exc.states
-        except ValueError as exc:  # a body name or time bound the client refused
-            print(f"posedot query: {exc}", file=sys.stderr)
-            return 2
-        if not states:
-            print(f"posedot query: {what}: no estimates (is the range inside the history?)", file=sys.stderr)
-            return 1
-        write_messages([s.message for s in states], args.format)
-        return 0
-
-    return _with_session(args, "query", work, client=True)
-
-
-def cmd_watch(args) -> int:
-    from .tools import watch
-
-    def work(client) -> int:
-        watch(client, interval=args.interval, count=args.count)
-        return 0
-
-    return _with_session(args, "watch", work, client=True)
 
 
 def cmd_simulate(args) -> int:
@@ -248,11 +121,3 @@ def cmd_simulate(args) -> int:
         return 0
 
     return _with_session(args, "simulate", work)
-
-
-def _client_args(p) -> None:
-    p.add_argument("--connect", action="append", metavar="ENDPOINT", default=None, help="default tcp/127.0.0.1:7447")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT")
-    p.add_argument("--zenoh-config", help="zenoh's own JSON5 configuration")
-    p.add_argument("--wait", type=float, default=5.0, metavar="S",
-                   help="wait up to S seconds for a posedot service to be alive, else exit 1 (default 5; 0: do not wait)")
