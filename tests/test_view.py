@@ -6,7 +6,11 @@ import asyncio
 import base64
 import json
 import struct
+import subprocess
+import sys
 import threading
+import time
+from collections import Counter
 
 import msgpack
 import numpy as np
@@ -90,7 +94,7 @@ def lab(tmp_path):
     thread.start()
     ready.wait(10)
     settle(client.session)
-    yield {"raw": raw, "out": out, "sink": sink, "mcap": tmp_path / "view.mcap", "stop": stop, "thread": thread, "counts": counts}
+    yield {"endpoint": endpoint(port), "raw": raw, "out": out, "sink": sink, "mcap": tmp_path / "view.mcap", "stop": stop, "thread": thread, "counts": counts}
     stop.set()
     thread.join(10)
     sink.close()
@@ -235,3 +239,23 @@ def test_rerun_recording_reads_back_with_the_services_states(lab, tmp_path):
         np.testing.assert_allclose(p[0], states[ns]["p"], rtol=1e-6)  # Rerun keeps translations in float32
     arrows = rows[("/world/arm/v", "Arrows3D:vectors")]
     assert sorted(arrows) == sorted(ns for ns, m in states.items() if m["valid"])  # arrows only where the estimate is valid
+
+
+def test_posedot_view_records_an_mcap_in_one_command(lab, tmp_path):
+    path = tmp_path / "cli.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "posedot", "view", "--no-server", "--mcap", str(path), "--duration", "6",
+                             "--connect", lab["endpoint"]], stderr=subprocess.PIPE, text=True)
+    k = 0
+    while proc.poll() is None and k < 2000:  # poses until it stops: however long its start takes, some arrive after it
+        send(lab["raw"], k, 1)
+        k += 1
+        time.sleep(0.01)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    shown = int(err.split(" states shown")[0].rsplit(" ", 1)[-1])
+    assert f"recording to {path}" in err and shown > 10 and f"{shown} states shown, 0 dropped, 0 failed" in err
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert {c.topic for c in reader.get_summary().channels.values()} == TOPICS
+        assert Counter(channel.topic for _, channel, _ in reader.iter_messages()) == {t: shown for t in TOPICS}
+    assert subprocess.run([sys.executable, "-m", "posedot", "view", "--no-server"], capture_output=True, text=True).returncode == 2
