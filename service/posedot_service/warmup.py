@@ -10,6 +10,7 @@ from posedot.smoother import MultiSmoother
 
 from . import fastwire, wire
 from .bodies import SlotBytes, count_seq_gaps, number_per_slot
+from .history import Histories
 
 
 def warm_up(smoother: bool = False) -> None:
@@ -34,6 +35,9 @@ def warm_up(smoother: bool = False) -> None:
                                      seq=np.arange(len(est)))
             posedot.estimate(keys, p, q, mode=mode)
     number_per_slot(np.zeros(2, np.int64), np.zeros(1, np.int64), np.empty(2, np.int64))
+    for ns in (False, True):  # the history's tables (append, and a resize); else its thread compiles them, for over 5 s cold
+        keys = np.arange(70) * 10_000_000 if ns else np.arange(70) / 100.0
+        Histories(8, 1.0, 100, ns).append(np.zeros(70, np.int64), keys, np.zeros((70, 8)))
     n = PARALLEL_ROWS + 8  # a big cycle's parallel window solves (one signature for both time types), numba's threads
     MultiStreamingEstimator(1, window=0.1, mode="causal", capacity=256).push(np.zeros(n, np.int64), np.arange(n) / 1000.0, np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)))
     fastwire.parse_frame(wire.dumps({"t": 0.0, "bodies": {"w": {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}}}))

@@ -25,14 +25,16 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+# The scalar helpers are plain compiled calls, which LLVM inlines (no arrays, so no reference counting):
+# numba's own inlining of them made the solve's cold compile half as long again.
+@njit(cache=True)
 def _sigma(var):
     if var != var:  # no residual degrees of freedom
         return np.nan
     return math.sqrt(var) if var > 0 else 0.0  # rounding can make a zero variance negative
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _skew_quad(u0, u1, u2, s00, s01, s02, s11, s12, s22):
     """diag([u]× S [u]×ᵀ) and diag([u]× S) of a symmetric S."""
     q0 = u2 * u2 * s11 - 2.0 * u1 * u2 * s12 + u1 * u1 * s22
@@ -44,21 +46,21 @@ def _skew_quad(u0, u1, u2, s00, s01, s02, s11, s12, s22):
     return q0, q1, q2, l0, l1, l2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _row_quad(k0, k1, k2, s00, s01, s02, s11, s12, s22):
     """k S kᵀ of a row k and a symmetric S."""
     return (k0 * k0 * s00 + k1 * k1 * s11 + k2 * k2 * s22
             + 2.0 * (k0 * k1 * s01 + k0 * k2 * s02 + k1 * k2 * s12))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _row_form(r0, r1, r2, k0, k1, k2, s00, s01, s02, s11, s12, s22):
     """r S kᵀ of rows r, k and a symmetric S."""
     return (r0 * (s00 * k0 + s01 * k1 + s02 * k2) + r1 * (s01 * k0 + s11 * k1 + s12 * k2)
             + r2 * (s02 * k0 + s12 * k1 + s22 * k2))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _sym4_apply(c, e):
     """C e of a symmetric 4×4 C (its 10 entries 00, 01, 02, 03, 11, 12, 13, 22, 23, 33) and a 4-vector e."""
     return (c[0] * e[0] + c[1] * e[1] + c[2] * e[2] + c[3] * e[3],
@@ -67,12 +69,12 @@ def _sym4_apply(c, e):
             c[3] * e[0] + c[6] * e[1] + c[8] * e[2] + c[9] * e[3])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _dot4(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _theta_cov(q, cq):
     """Σθ = 4 E Σq Eᵀ, the 6 entries (00, 01, 02, 11, 12, 22) of a symmetric 3×3."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -82,7 +84,7 @@ def _theta_cov(q, cq):
             4.0 * _dot4(e2, t1), 4.0 * _dot4(e2, t2))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _body_cov(R, c):
     """Σb = Rᵀ Σp R of a row-major R and a symmetric Σp (00, 01, 02, 11, 12, 22): its 6 entries."""
     # columns of Σp R

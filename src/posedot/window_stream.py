@@ -4,8 +4,9 @@ Per body slot: a ring of its buffered poses (keys, x), and the sums (posedot.lay
 window [WLO, WHI) of them about a local anchor. A target's window is reached by adding the
 samples that enter it and subtracting those that leave (both bounds only move forward), so a
 pose costs two feature updates and touches its slot's few sums, not a prefix row per sample.
-The helpers are inlined: a compiled call's reference counting of its array arguments cost more
-than the work. Every 2Δt (or block of samples)
+The helpers are inlined by LLVM (forceinline): a compiled call's reference counting of its array
+arguments cost more than the work, and numba's own inlining (inline="always") took ~70 s to
+compile the kernel cold, against ~20 s. Every 2Δt (or block of samples)
 the anchor moves to the newest pose and the window's sums are recomputed exactly in the new
 frame, so add/remove rounding never accumulates.
 """
@@ -25,7 +26,7 @@ _START, _END, _NEXT, _LO, _HAS_ANCHOR, _HAS_LAST, _USED, _SINCE_ANCHOR, _WLO, _W
 N_STATE = 10
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _accumulate(kb, unit, xb, j, anchor_key, ax, inv_h, w, out):
     """out += w * the features of sample j about (anchor_key, ax)."""
     y = (xb[j, 0] - ax[0], xb[j, 1] - ax[1], xb[j, 2] - ax[2], xb[j, 3] - ax[3], xb[j, 4] - ax[4],
@@ -33,7 +34,7 @@ def _accumulate(kb, unit, xb, j, anchor_key, ax, inv_h, w, out):
     add_features((kb[j] - anchor_key) * unit * inv_h, y, w, out)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _move(b, lo, hi, keys, x, W, st, anchor_key, anchor_x, unit, inv_h):
     """Slot b's running window to [lo, hi); both bounds only move forward."""
     Wb = W[b]
@@ -50,7 +51,7 @@ def _move(b, lo, hi, keys, x, W, st, anchor_key, anchor_x, unit, inv_h):
     st[b, _WHI] = hi
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _emit(b, i, hi, keys, x, W, st, anchor_key, anchor_x, unit, win, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m):
     back, _, rel, res, back_n, _, narrow_n, _ = win
     lo = st[b, _LO]
@@ -78,12 +79,12 @@ def _emit(b, i, hi, keys, x, W, st, anchor_key, anchor_x, unit, win, h, o_body, 
     return m + 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _reset(b, st):
     st[b, _START] = st[b, _END] = st[b, _NEXT] = st[b, _LO] = st[b, _HAS_ANCHOR] = st[b, _WLO] = st[b, _WHI] = 0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _close(b, keys, x, W, st, anchor_key, anchor_x, unit, win, h, o_body, o_key, o_x, o_sums, o_delta, o_n, m):
     """Emit every pending target of slot b (windows as they are) and empty its buffer."""
     _, fwd, rel, res, _, fwd_n, _, _ = win
@@ -102,7 +103,7 @@ def _close(b, keys, x, W, st, anchor_key, anchor_x, unit, win, h, o_body, o_key,
     return m
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _compact(b, keys, x, st):
     """Slot b's live samples moved to the ring's start; False when they fill it (the caller grows it)."""
     start, end = st[b, _START], st[b, _END]
@@ -119,7 +120,7 @@ def _compact(b, keys, x, st):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _reanchor(b, j, keys, x, W, st, anchor_key, anchor_x, unit, inv_h):
     """The anchor to sample j, and the running window's sums recomputed exactly about it."""
     st[b, _SINCE_ANCHOR] = 0
@@ -133,7 +134,7 @@ def _reanchor(b, j, keys, x, W, st, anchor_key, anchor_x, unit, inv_h):
         _accumulate(keys[b], unit, x[b], s, anchor_key[b], anchor_x[b], inv_h, 1.0, W[b])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _take_pose(b, s, q, st, last_q, last_key, key):
     """The pose's quaternion, normalised and on the side of the slot's previous one, as the slot's last."""
     nn = np.sqrt(q[s, 0] * q[s, 0] + q[s, 1] * q[s, 1] + q[s, 2] * q[s, 2] + q[s, 3] * q[s, 3])
