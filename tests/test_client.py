@@ -202,6 +202,13 @@ def test_stream_and_the_async_client(one):
             send(raw, "late2", *trajectory(4000.0, n=20))
             states = [await stream.get(timeout=30) for _ in range(20)]
             stream.close()
+            rest = await asyncio.wait_for(_drain(stream), 5)  # what was buffered, then the end
+            assert all(x.body == "late2" for x in rest)
+            silent = ac.stream("silent")
+            waiting = asyncio.ensure_future(_drain(silent))
+            await asyncio.sleep(0.1)
+            silent.close()  # a reader waiting for the next state gets the end of the stream
+            assert await asyncio.wait_for(waiting, 5) == []
             with pytest.raises(UnknownBody):
                 await ac.latest("nobody")
             return s, h, states
@@ -209,6 +216,10 @@ def test_stream_and_the_async_client(one):
     s, h, states = asyncio.run(main())
     assert s.t == c.latest("arm", mode="causal").t and len(h) == 10
     assert all(x is not None and x.body == "late2" for x in states)
+
+
+async def _drain(stream) -> list:
+    return [s async for s in stream]
 
 
 def test_two_instances_behind_a_router_answer_as_one():

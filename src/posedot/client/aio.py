@@ -79,24 +79,39 @@ class AsyncStream:
         except asyncio.QueueFull:
             self.dropped += 1
 
+    _CLOSED = object()
+
     def __aiter__(self) -> "AsyncStream":
         return self
 
     async def __anext__(self) -> State:
-        if self._closed and self._queue.empty():
+        state = await self.get()
+        if state is None:
             raise StopAsyncIteration
-        return await self._queue.get()
+        return state
 
     async def get(self, timeout: float | None = None) -> State | None:
+        """The next state; None after timeout seconds, or once closed."""
+        if self._closed and self._queue.empty():
+            return None
         try:
-            return await asyncio.wait_for(self._queue.get(), timeout)
+            item = await asyncio.wait_for(self._queue.get(), timeout)
         except asyncio.TimeoutError:
             return None
+        return None if item is self._CLOSED else item
 
     def close(self) -> None:
+        """Stops the subscription; a reader waiting for the next state gets the end of the stream."""
         if not self._closed:
             self._closed = True
             self._sub.close()
+            self._loop.call_soon_threadsafe(self._wake_readers)
+
+    def _wake_readers(self) -> None:
+        try:
+            self._queue.put_nowait(self._CLOSED)
+        except asyncio.QueueFull:
+            pass
 
     async def __aenter__(self) -> "AsyncStream":
         return self
