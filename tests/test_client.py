@@ -66,6 +66,7 @@ def one():
     server = zenoh.open(config(listen=endpoint(port), service=True))
     service = Service(load_settings(env=env), server)
     service.start()
+    wait_for(lambda: service.health == "ok", timeout=300, what="the kernels compiled")  # a cold numba cache takes minutes
     raw = zenoh.open(config(connect=endpoint(port)))
     out = Collector(raw, "posedot/*/state")
     client = Client(connect=endpoint(port))
@@ -234,6 +235,7 @@ def test_two_instances_behind_a_router_answer_as_one():
                    "POSEDOT_OUTPUT__CONGESTION_CONTROL": "block"}
             made.append((Service(load_settings(env=env), z), z))
             made[-1][0].start()
+            wait_for(lambda: made[-1][0].health == "ok", timeout=300, what="the kernels compiled")
         c = Client(connect=endpoint(rport), timeout=5.0)
         made.append((None, c))
         joined = lambda: (s := c.status()) and len(s) == 2 and all(x["group"] and x["group"]["joined"] and len(x["group"]["members"]) == 2

@@ -83,6 +83,7 @@ def lab(tmp_path):
     server = zenoh.open(config(listen=endpoint(port), service=True))
     service = Service(load_settings(env=env), server)
     service.start()
+    wait_for(lambda: service.health == "ok", timeout=300, what="the kernels compiled")  # a cold numba cache takes minutes
     raw = zenoh.open(config(connect=endpoint(port)))
     out = Collector(raw, "posedot/*/state")
     settle(raw)
