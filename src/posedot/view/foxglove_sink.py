@@ -18,7 +18,7 @@ except ImportError:  # an optional extra
 
 def require_foxglove() -> None:
     if foxglove is None:
-        raise RuntimeError("posedot view needs the Foxglove SDK: pip install 'posedot[view]'")
+        raise RuntimeError("posedot view needs the Foxglove SDK: pip install 'posedot[view]' (or 'posedot[foxglove]')")
 
 
 class FoxgloveSink:

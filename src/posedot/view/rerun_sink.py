@@ -24,7 +24,7 @@ class RerunSink:
         try:
             import rerun as rr
         except ImportError:
-            raise RuntimeError("posedot view --rerun/--rrd needs the Rerun SDK: pip install 'posedot[rerun]'") from None
+            raise RuntimeError("posedot view --rerun/--rrd needs the Rerun SDK: pip install 'posedot[view]'") from None
         if not spawn and rrd is None:
             raise ValueError("a Rerun sink needs a viewer to spawn or an .rrd file (or both)")
         self.rr, self.rrd, self.spawned = rr, rrd, spawn
