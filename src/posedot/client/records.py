@@ -29,24 +29,38 @@ def decode(payload: bytes, encoding: str) -> dict:
         raise ValueError(f"undecodable {encoding or 'msgpack'} payload ({type(exc).__name__}: {exc})") from None
 
 
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def _vector(msg: dict, name: str, width: int) -> np.ndarray:
+    if name not in msg:
+        raise ValueError(f"state message has no {name!r}")
+    vec = msg[name]
+    if not isinstance(vec, list) or len(vec) != width or not all(x is None or _is_number(x) for x in vec):
+        raise ValueError(f"state field {name!r} is not a list of {width} numbers: {vec!r:.80}")
     try:
-        out = np.array([math.nan if x is None else x for x in msg[name]], dtype=float)
-    except KeyError:
-        raise ValueError(f"state message has no {name!r}") from None
-    except (TypeError, ValueError):
-        raise ValueError(f"state field {name!r} is not a list of numbers: {msg[name]!r}") from None
-    if out.shape != (width,):
-        raise ValueError(f"state field {name!r} has {out.size} numbers, expected {width}")
-    return out
+        return np.array([math.nan if x is None else x for x in vec], dtype=float)
+    except OverflowError:
+        raise ValueError(f"state field {name!r} holds a number past float range") from None
 
 
 def _time(msg: dict, where: str) -> float | int:
-    if "t_ns" in msg and isinstance(msg["t_ns"], int):
+    if "t_ns" in msg and isinstance(msg["t_ns"], int) and not isinstance(msg["t_ns"], bool):
         return msg["t_ns"]
-    if isinstance(msg.get("t"), (int, float)) and not isinstance(msg.get("t"), bool):
-        return float(msg["t"])
+    if _is_number(msg.get("t")):
+        try:
+            return float(msg["t"])
+        except OverflowError:
+            pass
     raise ValueError(f"{where} has neither a number t nor an integer t_ns")
+
+
+def _field(msg: dict, name: str, check, what: str, default=None):
+    value = msg.get(name, default)
+    if not check(value):
+        raise ValueError(f"state field {name!r} is not {what}: {value!r:.80}")
+    return value
 
 
 @dataclass(frozen=True)
@@ -95,13 +109,19 @@ class State:
         if not isinstance(msg, dict) or not isinstance(msg.get("body"), str):
             raise ValueError("a state message is a map with a string 'body'")
         vec = {name: _vector(msg, name, 4 if name == "q" else 3) for name in VECTORS}
-        imu = None
-        if isinstance(msg.get("imu"), dict):
-            stamp = msg["imu"].get("t_ns", msg["imu"].get("t"))
-            imu = Imu(_vector(msg["imu"], "accel", 3), _vector(msg["imu"], "gyro", 3), stamp)
-        window = msg.get("window")
-        return cls(body=msg["body"], t=_time(msg, "state message"), n=int(msg.get("n", 0)), valid=bool(msg.get("valid")),
-                   seq=msg.get("seq"), window=math.nan if window is None else float(window), mode=str(msg.get("mode", "")),
+        imu = msg.get("imu")
+        if imu is not None:
+            if not isinstance(imu, dict):
+                raise ValueError(f"state field 'imu' is not a map: {imu!r:.80}")
+            stamp = imu.get("t_ns", imu.get("t"))
+            if stamp is not None and not _is_number(stamp):
+                raise ValueError(f"state field 'imu' has a time that is not a number: {stamp!r:.80}")
+            imu = Imu(_vector(imu, "accel", 3), _vector(imu, "gyro", 3), stamp)
+        window = _field(msg, "window", lambda x: x is None or _is_number(x), "a number")
+        return cls(body=msg["body"], t=_time(msg, "state message"), n=_field(msg, "n", lambda x: isinstance(x, int) and not isinstance(x, bool), "an integer", 0),
+                   valid=_field(msg, "valid", lambda x: isinstance(x, bool), "true or false"),
+                   seq=_field(msg, "seq", lambda x: x is None or (isinstance(x, int) and not isinstance(x, bool)), "an integer"),
+                   window=math.nan if window is None else float(window), mode=_field(msg, "mode", lambda x: isinstance(x, str), "text", ""),
                    imu=imu, message=msg, **vec)
 
 
@@ -154,9 +174,11 @@ class Poses:
         n = len(messages)
         ns = bool(messages) and "t_ns" in messages[0]
         t = np.array([_time(m, "pose reply") for m in messages], dtype=np.int64 if ns else float)
-        valid = np.array([bool(m.get("valid", True)) for m in messages], dtype=bool)
+        if not all(isinstance(m, dict) for m in messages):
+            raise ValueError("a pose reply is not a map")
+        valid = np.array([m.get("valid", True) is True for m in messages], dtype=bool)
         p, q = np.full((n, 3), np.nan), np.full((n, 4), np.nan)
         for i, m in enumerate(messages):
             if valid[i]:
-                p[i], q[i] = m["p"], m["q"]
+                p[i], q[i] = _vector(m, "p", 3), _vector(m, "q", 4)
         return cls(body, t, p, q, valid)
