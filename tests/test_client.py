@@ -266,13 +266,13 @@ def test_two_instances_behind_a_router_answer_as_one():
 
 
 def test_garbage_on_a_state_key_is_counted_not_delivered(one):
-    c, raw = one["client"], one["raw"]
+    c = one["client"]
+    z = c.session  # its own puts reach its own subscribers: peers do not route between each other
     got: list = []
     with c.subscribe("junk", got.append) as sub, c.subscribe("junk", lambda s: 1 / 0) as failing:
-        settle(c.session)
-        raw.put("posedot/junk/state", b"\xc1", encoding=MP)  # not msgpack
-        raw.put("posedot/junk/state", msgpack.packb({"body": "junk", "t": 1.0}), encoding=MP)  # no fields
+        z.put("posedot/junk/state", b"\xc1", encoding=MP)  # not msgpack
+        z.put("posedot/junk/state", msgpack.packb({"body": "junk", "t": 1.0}), encoding=MP)  # no fields
         good = dict(one["out"].messages("arm")[0], body="junk")
-        raw.put("posedot/junk/state", msgpack.packb(good), encoding=MP)
+        z.put("posedot/junk/state", msgpack.packb(good), encoding=MP)
         wait_for(lambda: sub.undecodable == 2 and len(got) == 1 and failing.callback_errors == 1, what="two refused, one delivered")
     assert got[0].body == "junk" and got[0].t == good["t"] and failing.received == 1
