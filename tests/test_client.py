@@ -276,3 +276,16 @@ def test_garbage_on_a_state_key_is_counted_not_delivered(one):
         z.put("posedot/junk/state", msgpack.packb(good), encoding=MP)
         wait_for(lambda: sub.undecodable == 2 and len(got) == 1 and failing.callback_errors == 1, what="two refused, one delivered")
     assert got[0].body == "junk" and got[0].t == good["t"] and failing.received == 1
+
+
+def test_posedot_query_without_a_range_gives_the_latest_state(one):
+    import csv
+    import io
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "posedot", "query", "arm", "--mode", "causal", "--connect", one["ep"]],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    header, *rows = list(csv.reader(io.StringIO(proc.stdout)))
+    assert len(rows) == 1 and float(rows[0][header.index("t")]) == one["client"].latest("arm", mode="causal").t

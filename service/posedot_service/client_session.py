@@ -7,7 +7,7 @@ import sys
 EXIT_NO_SERVICE = 1  # no service answered
 
 
-def with_session(args, command: str, work, client: bool = False) -> int:
+def with_session(args, command: str, work, client: bool = False, timeout: float = 10.0) -> int:
     """Run work(session), or work(Client) with client, on --connect/--listen/--zenoh-config (default DEFAULT_CONNECT).
 
     Waits up to --wait seconds for a posedot service's liveliness token (prefix --prefix);
@@ -16,7 +16,8 @@ def with_session(args, command: str, work, client: bool = False) -> int:
     from posedot.client import Client, ServiceUnavailable
 
     try:
-        c = Client(connect=args.connect, listen=args.listen, config=args.zenoh_config, prefix=getattr(args, "prefix", "posedot"))
+        c = Client(connect=args.connect, listen=args.listen, config=args.zenoh_config, prefix=getattr(args, "prefix", "posedot"),
+                   timeout=timeout)
     except ServiceUnavailable as exc:  # a client (router mode) that reaches no router, a port in use, a bad file
         print(f"posedot {command}: {exc}", file=sys.stderr)
         return EXIT_NO_SERVICE

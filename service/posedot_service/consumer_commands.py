@@ -82,6 +82,9 @@ def cmd_query(args) -> int:
         try:
             if args.window is not None:
                 states = client.estimated_states(args.body, start, end, window=args.window, mode=args.mode)
+            elif start is None and end is None:  # no range: the latest state, as the protocol's bare selector gives
+                latest = client.latest(args.body, mode=args.mode)
+                states = [] if latest is None else [latest]
             else:
                 states = client.states(args.body, start, end, limit=args.limit, mode=args.mode)
         except UnknownBody as exc:
@@ -102,7 +105,7 @@ def cmd_query(args) -> int:
         write_messages([s.message for s in states], args.format)
         return 0
 
-    return _with_session(args, "query", work, client=True)
+    return _with_session(args, "query", work, client=True, timeout=30.0)  # a re-estimate of a long range takes a while
 
 
 def cmd_watch(args) -> int:
