@@ -68,7 +68,7 @@ def cmd_status(args) -> int:
                       f"queue {q['depth']} (dropped {q['dropped']})")
         return 0 if all(r["health"] == "ok" for r in replies) else 3
 
-    return _with_session(args, "status", work, client=True)
+    return _with_session(args, "status", work, client=True, timeout=2.0)  # a healthcheck: @status answers within 50 ms
 
 
 def cmd_query(args) -> int:
@@ -115,7 +115,7 @@ def cmd_watch(args) -> int:
         watch(client, interval=args.interval, count=args.count)
         return 0
 
-    return _with_session(args, "watch", work, client=True)
+    return _with_session(args, "watch", work, client=True, timeout=2.0)  # each refresh asks every @status
 
 
 def _add_view(sub, positive) -> None:
