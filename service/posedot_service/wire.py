@@ -16,6 +16,7 @@ import msgpack
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
+from posedot.client.records import decode, is_json
 from posedot.errors import InvalidPose
 
 from . import fastpack
@@ -60,19 +61,12 @@ class StateMessage(BaseModel):
     imu: ImuMessage | None = None
 
 
-def is_json(encoding: str) -> bool:
-    return encoding.startswith(("application/json", "text/json"))
-
-
 def loads(payload: bytes, encoding: str) -> Any:
-    """Decode a payload by its zenoh encoding: JSON when it says so, msgpack otherwise."""
+    """Decode a payload by its zenoh encoding: JSON when it says so, msgpack otherwise (posedot.client's decoder)."""
     try:
-        if is_json(encoding):
-            return json.loads(payload)
-        return msgpack.unpackb(payload, raw=False, strict_map_key=False)
-    except Exception as exc:  # noqa: BLE001 - any decoder failure is the payload's fault
-        kind = "JSON" if is_json(encoding) else "msgpack"
-        raise InvalidPose("undecodable", f"payload is not valid {kind} ({type(exc).__name__}: {exc})") from None
+        return decode(payload, encoding)
+    except ValueError as exc:
+        raise InvalidPose("undecodable", str(exc)) from None
 
 
 def dumps(obj: Any, encoding: str = MSGPACK) -> bytes:

@@ -19,14 +19,19 @@ from posedot.batch import Estimates
 VECTORS = ("p", "q", "v", "omega", "a", "alpha", "v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a", "sigma_alpha")
 
 
-def decode(payload: bytes, encoding: str) -> dict:
-    """A message by its zenoh encoding: JSON when it says so, msgpack otherwise; ValueError if it is neither."""
+def is_json(encoding: str) -> bool:
+    return encoding.startswith(("application/json", "text/json"))
+
+
+def decode(payload: bytes, encoding: str):
+    """A payload by its zenoh encoding: JSON when it says so, msgpack otherwise; ValueError if it does not decode."""
     try:
-        if encoding.startswith(("application/json", "text/json")):
+        if is_json(encoding):
             return json.loads(payload)
         return msgpack.unpackb(payload, raw=False, strict_map_key=False)
     except Exception as exc:  # noqa: BLE001 - any decoder failure is the payload's fault
-        raise ValueError(f"undecodable {encoding or 'msgpack'} payload ({type(exc).__name__}: {exc})") from None
+        kind = "JSON" if is_json(encoding) else "msgpack"
+        raise ValueError(f"payload is not valid {kind} ({type(exc).__name__}: {exc})") from None
 
 
 def _is_number(x) -> bool:
