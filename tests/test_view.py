@@ -260,3 +260,26 @@ def test_posedot_view_records_an_mcap_in_one_command(lab, tmp_path):
         assert {c.topic for c in reader.get_summary().channels.values()} == TOPICS
         assert Counter(channel.topic for _, channel, _ in reader.iter_messages()) == {t: shown for t in TOPICS}
     assert subprocess.run([sys.executable, "-m", "posedot", "view", "--no-server"], capture_output=True, text=True).returncode == 2
+
+
+def test_two_modes_go_on_their_own_topics_and_the_pose_once(tmp_path):
+    from posedot.client import State
+
+    base = {"body": "b", "p": [1.0, 2.0, 3.0], "q": [1.0, 0.0, 0.0, 0.0], "v": [0.1, 0.2, 0.3], "omega": [1.0, 2.0, 3.0],
+            "a": [0.0] * 3, "alpha": [0.0] * 3, "v_world": [0.0] * 3, "a_world": [0.0] * 3, "sigma_v": [0.01] * 3,
+            "sigma_omega": [0.01] * 3, "sigma_a": [0.1] * 3, "sigma_alpha": [0.1] * 3, "n": 5, "valid": True, "seq": 0, "window": 0.1}
+    states = [State.from_message(dict(base, t=1.0 + k * 0.01, mode=mode, omega=[k, 0.0, 1.0 if mode == "causal" else 2.0]))
+              for k in range(3) for mode in ("centered", "causal")]
+    fox, rer = FoxgloveSink(port=None, mcap=tmp_path / "m.mcap"), RerunSink(rrd=tmp_path / "m.rrd")
+    for s in states:
+        fox.log(s)
+        rer.log(s)
+    fox.close()
+    rer.close()
+    with open(tmp_path / "m.mcap", "rb") as f:
+        msgs = [(c.topic, json.loads(m.data) if c.topic != "/tf" else None) for _, c, m in make_reader(f).iter_messages()]
+    per = Counter(t for t, _ in msgs)
+    assert per["/tf"] == 3 and per["/posedot/b/omega"] == 3 and per["/posedot/b/causal/omega"] == 3
+    assert [m["z"] for t, m in msgs if t == "/posedot/b/omega"] == [2.0] * 3 and [m["z"] for t, m in msgs if t == "/posedot/b/causal/omega"] == [1.0] * 3
+    paths = {chunk.entity_path for chunk in RrdReader(tmp_path / "m.rrd").stream()}
+    assert {"/plots/b/omega", "/plots/b/causal/omega", "/world/b"} <= paths and "/world/b/causal" not in paths

@@ -121,6 +121,7 @@ def cmd_watch(args) -> int:
 def _add_view(sub, positive) -> None:
     vw = sub.add_parser("view", help="stream the live estimates into Foxglove (WebSocket server, MCAP file) or Rerun")
     vw.add_argument("--body", default="*", help="a body, or a one-chunk wildcard (default *: every body)")
+    vw.add_argument("--mode", choices=("centered", "causal"), help="only this estimator's states (default: every mode)")
     vw.add_argument("--host", default="127.0.0.1", help="the Foxglove server's address (0.0.0.0: every interface)")
     vw.add_argument("--port", type=int, default=8765, help="the Foxglove server's port (default 8765; 0: any free one)")
     vw.add_argument("--no-server", action="store_true", help="no Foxglove server: only the files asked for")
@@ -157,7 +158,7 @@ def cmd_view(args) -> int:
         print(f"posedot view: {s.describe()}", file=sys.stderr)
 
     def work(client) -> int:
-        counts = view(client, sinks, body=args.body, duration=args.duration)
+        counts = view(client, sinks, body=args.body, duration=args.duration, mode=args.mode)
         print(f"posedot view: {counts['states']} states shown, {counts['dropped']} dropped, {counts['sink_errors']} failed",
               file=sys.stderr)
         return 0

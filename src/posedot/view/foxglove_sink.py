@@ -39,6 +39,7 @@ class FoxgloveSink:
         self._tf = FrameTransformChannel(TF_TOPIC, context=self.context)
         self._lock = threading.Lock()
         self.logged = 0
+        self.first_mode = None  # its states on /posedot/<body>/...; another mode's under /posedot/<body>/<mode>/...
 
     @property
     def port(self) -> int | None:
@@ -53,10 +54,12 @@ class FoxgloveSink:
     def log(self, state: State) -> None:
         ns = log_time_ns(state)
         with self._lock:
+            self.first_mode = self.first_mode or state.mode
+            other = None if state.mode == self.first_mode else state.mode
             for quantity, msg in vector_messages(state, ns).items():
-                self._channel(topic(state.body, quantity), IMU_SCHEMA if quantity == "imu" else VECTOR_SCHEMA).log(msg, log_time=ns)
+                self._channel(topic(state.body, quantity, other), IMU_SCHEMA if quantity == "imu" else VECTOR_SCHEMA).log(msg, log_time=ns)
             pose = transform(state)
-            if pose is not None:
+            if pose is not None and other is None:  # one transform per pose, whatever the modes
                 (x, y, z), (qx, qy, qz, qw) = pose
                 self._tf.log(FrameTransform(timestamp=Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000), parent_frame_id=WORLD,
                                             child_frame_id=state.body, translation=Vector3(x=x, y=y, z=z),

@@ -3,7 +3,8 @@
 Entities (body b): world/b (the pose, a Transform3D), world/b/v and world/b/omega (arrows in the
 body's frame, valid states only); plots/b/<quantity> and plots/b/sigma_<quantity> (Scalars: x, y, z)
 for v, omega, a, alpha, and plots/b/imu_accel, imu_gyro where the service measures a virtual IMU.
-The timeline "t" is the state's time in seconds of the stream's own time base.
+The timeline "t" is the state's time in seconds of the stream's own time base. With two modes, the
+other mode's states go under <b>/<mode> (world/b/causal/v, plots/b/causal/omega, ...), the pose once.
 """
 
 from __future__ import annotations
@@ -35,15 +36,19 @@ class RerunSink:
             self.rec.set_sinks(*([rr.GrpcSink()] if spawn else []), rr.FileSink(str(rrd)))
         self._lock = threading.Lock()
         self.logged = 0
+        self.first_mode = None
 
     def describe(self) -> str:
         return "; ".join([*(["Rerun: a viewer spawned"] if self.spawned else []), *([f"Rerun: saving to {self.rrd}"] if self.rrd else [])])
 
     def log(self, state: State) -> None:
-        rr, rec, b = self.rr, self.rec, state.body
+        rr, rec = self.rr, self.rec
         with self._lock:
+            self.first_mode = self.first_mode or state.mode
+            other = state.mode != self.first_mode
+            b = f"{state.body}/{state.mode}" if other else state.body  # a second mode's states beside the first's
             rec.set_time("t", duration=state.seconds)
-            if np.isfinite(state.p).all() and np.isfinite(state.q).all():
+            if not other and np.isfinite(state.p).all() and np.isfinite(state.q).all():
                 w, x, y, z = state.q
                 rec.log(f"world/{b}", rr.Transform3D(translation=state.p, quaternion=rr.Quaternion(xyzw=[x, y, z, w])))
             if state.valid:

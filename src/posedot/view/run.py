@@ -12,8 +12,9 @@ log = logging.getLogger("posedot.view")
 
 
 def view(client: Client, sinks: list, body: str = "*", duration: float | None = None, stop: threading.Event | None = None,
-         ready: threading.Event | None = None) -> dict:
-    """Logs every live state of body (a name or wildcard) into each sink until stop is set, duration passes or Ctrl-C.
+         ready: threading.Event | None = None, mode: str | None = None) -> dict:
+    """Logs every live state of body (a name or wildcard; of mode, if given) into each sink until stop is set, duration
+    passes or Ctrl-C.
 
     A sink that raises is logged and counted, not fatal. Returns the counts: states, dropped, sink_errors.
     """
@@ -27,7 +28,7 @@ def view(client: Client, sinks: list, body: str = "*", duration: float | None = 
         try:
             while not stop.is_set() and (end is None or time.monotonic() < end):
                 state = stream.get(timeout=0.1)
-                if state is None:
+                if state is None or (mode is not None and state.mode != mode):
                     continue
                 states += 1
                 for sink in sinks:

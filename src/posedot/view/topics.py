@@ -3,7 +3,8 @@
 Topics (for body b): /posedot/b/v, omega, a, alpha (body frame), v_world, a_world (world frame), and
 /posedot/b/imu where the service measures a virtual IMU; each a JSON message
 {timestamp: {sec, nsec}, x, y, z, sigma_x, sigma_y, sigma_z, valid} ({accel: {x, y, z}, gyro: {...}} for imu).
-The pose goes on /tf as a FrameTransform from "world" to b. NaN is null: JSON has no NaN.
+The pose goes on /tf as a FrameTransform from "world" to b. NaN is null: JSON has no NaN. With two
+modes, the states of the mode seen first go on these topics and the other's under /posedot/b/<mode>/.
 """
 
 from __future__ import annotations
@@ -31,8 +32,9 @@ IMU_SCHEMA = {"type": "object", "title": "posedot.VirtualImu",
               "properties": {"timestamp": _TIMESTAMP, "valid": {"type": "boolean"}, "accel": _XYZ, "gyro": _XYZ}}
 
 
-def topic(body: str, quantity: str) -> str:
-    return f"/posedot/{body}/{quantity}"
+def topic(body: str, quantity: str, mode: str | None = None) -> str:
+    """/posedot/<body>/<quantity>; a second estimator's states (a service with two modes) under /posedot/<body>/<mode>/."""
+    return f"/posedot/{body}/{quantity}" if mode is None else f"/posedot/{body}/{mode}/{quantity}"
 
 
 def log_time_ns(state: State) -> int:
