@@ -184,6 +184,15 @@ class _Keys:
         return False
 
 
+def _first_states(client: Client, latest: dict, wait: float = 1.0) -> None:
+    """Waits up to wait seconds for a state of every body the instances report, so that the first screen shows them:
+    a new subscriber gets its first states after the service's next pass over its matching (0.1 s) and a round trip."""
+    known = {b for st in client.status() for b in st.get("bodies", {})}
+    end = time.monotonic() + wait
+    while known - latest.keys() and time.monotonic() < end:
+        time.sleep(0.02)
+
+
 def watch(source, prefix: str = "posedot", interval: float = 0.25, count: int | None = None, out=sys.stdout, keys=None) -> None:
     """A live table, one row per body and instance, refreshed every interval seconds (count times, or until q or Ctrl-C).
 
@@ -195,6 +204,7 @@ def watch(source, prefix: str = "posedot", interval: float = 0.25, count: int | 
     shown = 0
     try:
         with client.subscribe("*", lambda s: latest.__setitem__(s.body, s.message)), _Keys(keys or sys.stdin) as k:
+            _first_states(client, latest)
             while count is None or shown < count:
                 screen = watch_table(client.status(), latest)
                 stamp = time.strftime("%H:%M:%S")
