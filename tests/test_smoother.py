@@ -84,6 +84,36 @@ def test_streaming_equals_batch(mode, ns):
         assert np.nanmax(np.abs(a - b)) <= 1e-9 * np.nanmax(np.abs(a)), k
 
 
+def test_the_frozen_pass_in_two_stacks_equals_the_rts_recursion():
+    """The O(1) frozen backward sum (suffix sums and a newer sum) gives what e_{j-1} = G (K ν_j + e_j) gives from
+    m back to k, for windows that grow, shrink and slide, across several splits (white-box: both kernels on one
+    state)."""
+    from posedot.smoother_back import _back_frozen, _back_full
+    from posedot.smoother_kernel import I_END, I_NEXT, I_STEADY
+
+    t = jittered_times(3000, 285.7, jitter=0.1, seed=3)
+    tr = truth(t, speed=2.0)
+    p, q = noisy(tr, 1e-4, 0.05, seed=4)
+    engine = MultiSmoother(1, lag=1.5)  # every pose pending: the ring holds a long frozen stretch
+    engine.push(np.zeros(len(t), np.int64), t, p, q)
+    ring, slot_f, slot_i, ctab = engine._ring, engine._slot_f, engine._slot_i, engine._ctab
+    first, end = int(slot_i[0, I_NEXT]), int(slot_i[0, I_END])
+    assert end - first > 300 and slot_i[0, I_STEADY] > 400
+    rng = np.random.default_rng(5)
+    work_a, work_b = np.zeros_like(engine._work), np.zeros_like(engine._work)
+    m, checked = first + 40, 0
+    for k in range(first, first + 250):
+        m = min(max(m, k) + int(rng.integers(0, 3)), end - 1)  # m never moves back, as the kernel's never does
+        _back_frozen(0, k, m, ring, slot_f, slot_i, ctab, work_a)
+        _back_full(0, k, m, ring, work_b)
+        for chain, rows in ((10, (1, 2)), (11, (0, 1, 2))):
+            got, ref = work_a[chain][list(rows), :3], work_b[chain][list(rows), :3]
+            scale = max(np.abs(ref).max(), 1e-300)
+            assert np.abs(got - ref).max() <= 1e-12 * scale, (k, m, chain)
+        checked += 1
+    assert checked == 250
+
+
 def test_many_bodies_interleaved_equal_each_alone_and_the_ring_grows():
     bodies = [_awkward(False, seed=s) for s in (1, 2, 3)]
     engine = MultiSmoother(3, capacity=2)  # far too small for the lag: it must grow, exactly

@@ -19,6 +19,7 @@ from numba.extending import overload
 from .layout import N_FEATURES
 from .rowview import N_COL, P_COL, Q_COL, ROW, T_COL
 from .smoother import _push as _smoother_push
+from .smoother_kernel import C_WIDTH as _C_WIDTH
 from .smoother_kernel import N_RING, N_SLOT_F, N_SLOT_I, N_WORK
 from .smoother_model import N
 from .solve import solve_windows
@@ -40,7 +41,6 @@ _SLOT = _DELTA + 1
 WIDTH = _SLOT + 1
 N_INTS = 3  # the pose's slot (0), its rejection code, its valid flag (1)
 CODE = 1
-_C_WIDTH = 4 * N + 1  # the smoother's ctab
 
 
 def window_words(cap: int) -> int:

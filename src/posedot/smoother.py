@@ -18,7 +18,7 @@ from numba import njit
 from .regression import N_OUT, OUT_VALID
 from .samples import sample_problem
 from .smoother_back import estimate_row
-from .smoother_kernel import I_C_LEN, I_END, I_NEXT, I_OPEN, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
+from .smoother_kernel import C_WIDTH, I_C_LEN, I_END, I_NEXT, I_OPEN, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
 from .smoother_model import N
 from .timebase import beyond, edge_resolution, span
 from .validation import QUAT_NORM_TOLERANCE, check_quat_order, finite_number, to_wxyz
@@ -180,7 +180,7 @@ class MultiSmoother:
         self._rkeys = np.zeros((slots, capacity), self._kd)
         self._slot_f = np.zeros((slots, N_SLOT_F))
         self._slot_i = np.zeros((slots, N_SLOT_I), np.int64)
-        self._ctab = np.full((slots, capacity + 1, 4 * N + 1), -1.0)  # c_i = G^i K, and σ² per lag length
+        self._ctab = np.full((slots, capacity + 1, C_WIDTH), -1.0)  # c_i = G^i K, G^i and σ² per lag length
         self._last_key = np.zeros(slots, self._kd)
         self._has_last = np.zeros(slots, np.bool_)
         self._work = np.zeros((N_WORK, N, N))
@@ -259,7 +259,7 @@ class MultiSmoother:
                 live = np.arange(max(end - cap, 0), end)
                 grown[b, live % new] = old[b, live % cap]
             setattr(self, name, grown)
-        self._ctab = np.full((self.slots, new + 1, 4 * N + 1), -1.0)
+        self._ctab = np.full((self.slots, new + 1, C_WIDTH), -1.0)
         self._slot_i[:, I_C_LEN] = 0
 
 

@@ -2,7 +2,8 @@
 
 e = x_smoothed - x_filtered; e_m = 0 at the newest sample m used, and
 e_{j-1} = G_{j-1} (K_j ν_j + e_j). With frozen gains (smoother_kernel)
-e_k = Σᵢ cᵢ ν_{k+i}, cᵢ = Gⁱ K, tabled once per freeze. σ is the error
+e_k = Σᵢ cᵢ ν_{k+i}, cᵢ = Gⁱ K, tabled once per freeze, and summed as a
+queue of two stacks: O(1) a pose however many samples the lag holds. σ is the error
 that white measurement noise alone leaves (as the window method's σ is),
 not the model's posterior P_s, which also counts the process noise that
 smooth motion does not have (and came out 1.2-1.5× the errors' spread).
@@ -16,7 +17,37 @@ import numpy as np
 from numba import njit
 
 from .regression import OUT_VALID
-from .smoother_kernel import CF, DO, DP, GP, HH, I_C_LEN, I_EPOCH, I_SEG, I_STEADY, KG, LAM, NN, NU, OF, PF, QF, S_G, S_K, S_VAR
+from .smoother_kernel import (
+    C_C,
+    C_EPOCH,
+    C_POW,
+    C_VAR,
+    CF,
+    DO,
+    DP,
+    GP,
+    HH,
+    I_C_LEN,
+    I_EPOCH,
+    I_NEWER,
+    I_SEG,
+    I_SPLIT,
+    I_STEADY,
+    I_SUFFIX,
+    I_SUM_EPOCH,
+    KG,
+    LAM,
+    NN,
+    NU,
+    OF,
+    PF,
+    QF,
+    S_B,
+    S_G,
+    S_K,
+    S_VAR,
+    SF,
+)
 from .smoother_model import N, quat_exp_right, transition
 
 
@@ -42,39 +73,84 @@ def _back_full(b, k, m, ring, work):
 
 
 @njit(cache=True)
-def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
-    """e_k = Σᵢ cᵢ ν_{k+i} in the rows the estimate uses, extending the table of cᵢ = Gⁱ K as far as needed."""
-    cap = ring.shape[1]
-    for i in range(slot_i[b, I_C_LEN] + 1, m - k + 1):
+def _extend_tables(b, upto, slot_f, slot_i, ctab):
+    """ctab rows up to upto: c_i = G^i K and G^i of the frozen gains, both chains."""
+    for i in range(slot_i[b, I_C_LEN] + 1, upto + 1):
         for chain in range(2):
-            g = S_G + NN * chain
+            g, pw = S_G + NN * chain, C_POW + NN * chain
             for r in range(N):
                 acc = 0.0
                 for c in range(N):
-                    prev = slot_f[b, S_K + N * chain + c] if i == 1 else ctab[b, i - 1, N * chain + c]
+                    prev = slot_f[b, S_K + N * chain + c] if i == 1 else ctab[b, i - 1, C_C + N * chain + c]
                     acc += slot_f[b, g + N * r + c] * prev
-                ctab[b, i, N * chain + r] = acc
+                    if i == 1:
+                        ctab[b, 1, pw + N * r + c] = slot_f[b, g + N * r + c]
+                    else:
+                        acc_p = 0.0
+                        for d in range(N):
+                            acc_p += slot_f[b, g + N * r + d] * ctab[b, i - 1, pw + N * d + c]
+                        ctab[b, i, pw + N * r + c] = acc_p
+                ctab[b, i, C_C + N * chain + r] = acc
         slot_i[b, I_C_LEN] = i
+
+
+@njit(cache=True)
+def _split(b, k, m, ring, slot_f, slot_i, ctab):
+    """Suffix sums S_j = Σ_{i=j..m} G^(i-j+1) K ν_i for j = m down to k + 1, by S_j = c_1 ν_j + G S_{j+1}
+    (stored at row j); the newer sum starts empty after m."""
+    cap = ring.shape[1]
+    _extend_tables(b, 1, slot_f, slot_i, ctab)
+    for j in range(m, k, -1):
+        rj, rn = j % cap, (j + 1) % cap
+        for chain in range(2):
+            g, col = S_G + NN * chain, SF + 3 * N * chain
+            for r in range(N):
+                c1 = ctab[b, 1, C_C + N * chain + r]
+                for a in range(3):
+                    acc = c1 * ring[b, rj, NU + 3 * chain + a]
+                    if j < m:
+                        for c in range(N):
+                            acc += slot_f[b, g + N * r + c] * ring[b, rn, col + 3 * c + a]
+                    ring[b, rj, col + 3 * r + a] = acc
+    slot_f[b, S_B:S_B + 6 * N] = 0.0
+    slot_i[b, I_SPLIT], slot_i[b, I_SUFFIX], slot_i[b, I_NEWER] = m, k + 1, m
+    slot_i[b, I_SUM_EPOCH] = slot_i[b, I_EPOCH]
+
+
+@njit(cache=True)
+def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
+    """e_k = Σᵢ cᵢ ν_{k+i} (i = 1..m-k) in O(1) a pose, amortised: as a queue of two stacks, the older samples
+    k+1..s as suffix sums S_{k+1} (made by _split, O(m - k) once every m - k poses) and the newer ones s+1..m
+    as one running sum B = Σ c_{i-s} ν_i, so that e_k = S_{k+1} + G^(s-k) B. Only positive powers of the
+    contracting G: no inverse, nothing amplifies rounding."""
     ep, eo = work[10], work[11]
     ep[:] = 0.0
     eo[:] = 0.0
-    rj = (k + 1) % cap
-    for i in range(1, m - k + 1):
-        n0, n1, n2 = ring[b, rj, NU], ring[b, rj, NU + 1], ring[b, rj, NU + 2]
-        n3, n4, n5 = ring[b, rj, NU + 3], ring[b, rj, NU + 4], ring[b, rj, NU + 5]
-        for r in range(3):  # the rows the estimate uses: v and a; θ, ω and α
-            co = ctab[b, i, N + r]
-            eo[r, 0] += co * n3
-            eo[r, 1] += co * n4
-            eo[r, 2] += co * n5
-            if r:
-                cp = ctab[b, i, r]
-                ep[r, 0] += cp * n0
-                ep[r, 1] += cp * n1
-                ep[r, 2] += cp * n2
-        rj += 1
-        if rj == cap:
-            rj = 0
+    if m == k:
+        return
+    cap = ring.shape[1]
+    if not (slot_i[b, I_SUM_EPOCH] == slot_i[b, I_EPOCH] and slot_i[b, I_SUFFIX] <= k + 1 <= slot_i[b, I_SPLIT]
+            and m >= slot_i[b, I_NEWER]):
+        _split(b, k, m, ring, slot_f, slot_i, ctab)
+    s = slot_i[b, I_SPLIT]
+    _extend_tables(b, max(m - s, s - k), slot_f, slot_i, ctab)
+    for j in range(slot_i[b, I_NEWER] + 1, m + 1):
+        rj = j % cap
+        for chain in range(2):
+            for r in range(N):
+                c = ctab[b, j - s, C_C + N * chain + r]
+                for a in range(3):
+                    slot_f[b, S_B + 3 * N * chain + 3 * r + a] += c * ring[b, rj, NU + 3 * chain + a]
+    slot_i[b, I_NEWER] = m
+    rk = (k + 1) % cap
+    for chain in range(2):
+        e, col, pw = work[10 + chain], SF + 3 * N * chain, C_POW + NN * chain
+        for r in range(1 if chain == 0 else 0, 3):  # the rows the estimate uses: v and a; θ, ω and α
+            for a in range(3):
+                acc = ring[b, rk, col + 3 * r + a]
+                for c in range(N):
+                    acc += ctab[b, s - k, pw + N * r + c] * slot_f[b, S_B + 3 * N * chain + 3 * c + a]
+                e[r, a] = acc
 
 
 @njit(cache=True)
@@ -86,8 +162,8 @@ def _variances(b, k, m, ring, slot_f, slot_i, ctab, tp, to, work):
     The error is (I + U_k) n_f(k) + ξ_k, n_f the filter's (covariance C_f) and ξ from the noise after k:
     U_{j-1} = G (U_j A_j - K_j F_j[0]), V_{j-1} = G (V_j + y yᵀ) Gᵀ, y = (I + U_j) K_j, A_j = F_j - K_j F_j[0]."""
     frozen = slot_i[b, I_STEADY] >= m - k + 1
-    if frozen and ctab[b, m - k, 4 * N] == slot_i[b, I_EPOCH]:
-        slot_f[b, S_VAR:S_VAR + 2 * N] = ctab[b, m - k, 2 * N:4 * N]
+    if frozen and ctab[b, m - k, C_EPOCH] == slot_i[b, I_EPOCH]:
+        slot_f[b, S_VAR:S_VAR + 2 * N] = ctab[b, m - k, C_VAR:C_VAR + 2 * N]
         return
     cap = ring.shape[1]
     u, v, a, w, tmp, f, y = work[2], work[3], work[4], work[5], work[12], work[13], work[14][0]
@@ -129,8 +205,8 @@ def _variances(b, k, m, ring, slot_f, slot_i, ctab, tp, to, work):
                     acc += ((i == c) + u[i, c]) * ring[b, k % cap, base + N * c + d] * ((i == d) + u[i, d])
             slot_f[b, S_VAR + N * chain + i] = acc
     if frozen:
-        ctab[b, m - k, 2 * N:4 * N] = slot_f[b, S_VAR:S_VAR + 2 * N]
-        ctab[b, m - k, 4 * N] = slot_i[b, I_EPOCH]
+        ctab[b, m - k, C_VAR:C_VAR + 2 * N] = slot_f[b, S_VAR:S_VAR + 2 * N]
+        ctab[b, m - k, C_EPOCH] = slot_i[b, I_EPOCH]
 
 
 @njit(cache=True)

@@ -39,17 +39,22 @@ def _blocks(*sizes):
 NN = N * N
 # per-sample ring columns: filtered position chain (N×3), nominal q, filtered ω α ζ ((N-1)×3), the innovations
 # (2×3), the corrections K ν (N×3 each), RTS gains to the next sample (N×N each), K (N each), the filter's error
-# covariance from the measurement noise alone C_f (N×N each), the step h, the noise scales, the pose as given
-PF, QF, OF, NU, DP, DO, GP, KG, CF, HH, LAM, RAW, N_RING = _blocks(
-    3 * N, 4, 3 * (N - 1), 6, 3 * N, 3 * N, 2 * NN, 2 * N, 2 * NN, 1, 2, 7)
+# covariance from the measurement noise alone C_f (N×N each), the step h, the noise scales, the frozen backward
+# pass's suffix sums (N×3 each, smoother_back), the pose as given
+PF, QF, OF, NU, DP, DO, GP, KG, CF, HH, LAM, SF, RAW, N_RING = _blocks(
+    3 * N, 4, 3 * (N - 1), 6, 3 * N, 3 * N, 2 * NN, 2 * N, 2 * NN, 1, 2, 6 * N, 7)
 # per-slot float state: P_f and C_f of both chains, the scales' sums, σ² cached, the covariance's step, the frozen
-# gains G, C_f, K and S, the reference step and the steps' running mean
-S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S, S_HREF, S_HMEAN, N_SLOT_F = _blocks(
-    2 * NN, 2 * NN, 4, 2 * N, 1, 2 * NN, 2 * NN, 2 * N, 2, 1, 1)
+# gains G, C_f, K and S, the reference step and the steps' running mean, the frozen pass's newer sum (N×3 each)
+S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S, S_HREF, S_HMEAN, S_B, N_SLOT_F = _blocks(
+    2 * NN, 2 * NN, 4, 2 * N, 1, 2 * NN, 2 * NN, 2 * N, 2, 1, 1, 6 * N)
 # per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
-# the freeze's epoch (σ tabled under it), the segment open
-I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_EPOCH, I_OPEN = range(8)
-N_SLOT_I = 8
+# the freeze's epoch (σ tabled under it), the segment open; the frozen pass's split sample, the first sample with
+# a suffix sum, the newest sample in the newer sum, and the epoch they were made under
+I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_EPOCH, I_OPEN, I_SPLIT, I_SUFFIX, I_NEWER, I_SUM_EPOCH = range(12)
+N_SLOT_I = 12
+# per-slot table columns (ctab, one row per count i of samples): c_i = G^i K (N each), σ² for lag length i (2N),
+# the epoch those σ² are of, G^i (N×N each)
+C_C, C_VAR, C_EPOCH, C_POW, C_WIDTH = _blocks(2 * N, 2 * N, 1, 2 * NN)
 N_WORK = 16
 OUTLIER = 1e4  # σ: a pose this far off (a ghost marker, a corrupt value) restarts the segment at it...
 QUIET = 1e-6  # ...with σ at least this (m, rad): noise-free data's rounding-level innovations gate nothing
@@ -82,6 +87,7 @@ def start_segment(b, j, p, q, ring, slot_f, slot_i, cap):
     slot_f[b, S_HREF] = slot_f[b, S_HMEAN] = 0.0
     slot_i[b, I_SEG] = j
     slot_i[b, I_STEADY] = slot_i[b, I_FROZEN] = slot_i[b, I_C_LEN] = 0
+    slot_i[b, I_SUM_EPOCH] = -1
 
 
 @njit(cache=True)
