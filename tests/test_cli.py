@@ -180,7 +180,14 @@ def test_the_smoother_on_the_command_line(tmp_path):
     gyro = proc.stdout.split("specific force")[0]  # the gyroscope's rows; the accelerometer's follow, with the same labels
     rms = {ln.split()[0]: float(ln.split()[2]) for ln in gyro.splitlines() if ln.strip().startswith(("0.02", "smoother"))}
     assert rms["smoother"] < rms["0.02"]
+    run("estimate", DATA / "broad_15_excerpt.csv", "-o", out, "--method", "smoother", "--smoothing", "adaptive")
+    header, rows = read(out)
+    est = posedot.estimate(t, np.nan_to_num(tab.p), np.where(tab.present[:, None], tab.q, [1, 0, 0, 0]), method="smoother",
+                           smoothing="adaptive", valid=tab.present)
+    got = np.array([float(r[header.index("omega_x")]) for r in rows])
+    np.testing.assert_allclose(got[est.valid], est.omega[est.valid, 0], rtol=1e-9, atol=1e-12)
     for args, msg in ((("--lag", "0.05"), "apply to --method smoother"), (("--method", "smoother", "--window", "0.1"), "not --window"),
-                      (("--method", "smoother", "--smoothing", "0.01"), "2 comma-separated numbers")):
+                      (("--method", "smoother", "--smoothing", "0.01"), "2 comma-separated numbers"),
+                      (("--method", "smoother", "--smoothing", "auto"), "(or adaptive)")):
         proc = run("estimate", DATA / "broad_15_excerpt.csv", "-o", tmp_path / "x.csv", *args, check=False)
         assert proc.returncode == 2 and msg in proc.stderr, proc.stderr

@@ -33,9 +33,10 @@ def _worst(est, ref, rows):
     return {k: float(np.max(np.abs(getattr(est, k)[rows] - ref[k][rows])) / np.max(np.abs(ref[k][rows]))) for k in ref}
 
 
+@pytest.mark.parametrize("smoothing", [None, "adaptive"])
 @pytest.mark.parametrize("mode", ["centered", "causal"])
 @pytest.mark.parametrize("ns", [False, True])
-def test_converges_to_the_truth_as_the_noise_goes_to_zero(mode, ns):
+def test_converges_to_the_truth_as_the_noise_goes_to_zero(mode, ns, smoothing):
     t = jittered_times(1500, 250.0, seed=3)
     keys = np.round(t * 1e9).astype(np.int64) if ns else t
     p0, q0, ref = _in_model(keys * 1e-9 if ns else t)  # the poses at the times as given
@@ -44,7 +45,7 @@ def test_converges_to_the_truth_as_the_noise_goes_to_zero(mode, ns):
         rng = np.random.default_rng(7)
         p = p0 + noise * rng.standard_normal(p0.shape)
         q = quat.multiply(q0, quat.from_rotvec(noise * rng.standard_normal((len(t), 3))))
-        est = posedot.estimate(keys, p, q, method="smoother", mode=mode)
+        est = posedot.estimate(keys, p, q, method="smoother", mode=mode, smoothing=smoothing)
         rows = np.flatnonzero(est.valid)[50:]
         worst.append(max(_worst(est, ref, rows).values()))
     # the error falls with the noise (100x less noise: over 30x less error); at none, what is left is the
@@ -65,12 +66,13 @@ def _awkward(ns: bool, seed: int = 5):
     return keys, p, q, valid
 
 
+@pytest.mark.parametrize("smoothing", [None, "adaptive"])
 @pytest.mark.parametrize("mode", ["centered", "causal"])
 @pytest.mark.parametrize("ns", [False, True])
-def test_streaming_equals_batch(mode, ns):
+def test_streaming_equals_batch(mode, ns, smoothing):
     keys, p, q, valid = _awkward(ns)
-    ref = posedot.estimate(keys, p, q, method="smoother", mode=mode, valid=valid)
-    s = posedot.StreamingEstimator(method="smoother", mode=mode)
+    ref = posedot.estimate(keys, p, q, method="smoother", mode=mode, valid=valid, smoothing=smoothing)
+    s = posedot.StreamingEstimator(method="smoother", mode=mode, smoothing=smoothing)
     parts = []
     for i in range(len(keys)):
         parts.append(s.gap() if not valid[i] else s.push(keys[i].item(), p[i], q[i]).estimates)
@@ -114,9 +116,10 @@ def test_the_frozen_pass_in_two_stacks_equals_the_rts_recursion():
     assert checked == 250
 
 
-def test_many_bodies_interleaved_equal_each_alone_and_the_ring_grows():
+@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+def test_many_bodies_interleaved_equal_each_alone_and_the_ring_grows(smoothing):
     bodies = [_awkward(False, seed=s) for s in (1, 2, 3)]
-    engine = MultiSmoother(3, capacity=2)  # far too small for the lag: it must grow, exactly
+    engine = MultiSmoother(3, capacity=2, smoothing=smoothing)  # far too small for the lag: it must grow, exactly
     order = np.argsort(np.concatenate([k for k, *_ in bodies]), kind="stable")
     slots = np.repeat(np.arange(3), [len(k) for k, *_ in bodies])[order]
     cat = [np.concatenate([b[i] for b in bodies])[order] for i in range(4)]
@@ -126,7 +129,7 @@ def test_many_bodies_interleaved_equal_each_alone_and_the_ring_grows():
     all_slots = np.concatenate([out_slots, rest_slots])
     every = posedot.Estimates.concat([est, rest], est.window, "centered", method="smoother")
     for b, (keys, p, q, valid) in enumerate(bodies):
-        ref = posedot.estimate(keys, p, q, method="smoother", valid=valid)
+        ref = posedot.estimate(keys, p, q, method="smoother", valid=valid, smoothing=smoothing)
         mine = every.take(np.flatnonzero(all_slots == b))
         assert np.array_equal(mine.t, keys[valid])
         for k in BODY:  # the batch normalises q first: rounding apart
@@ -134,32 +137,34 @@ def test_many_bodies_interleaved_equal_each_alone_and_the_ring_grows():
             np.testing.assert_allclose(getattr(mine, k), want, rtol=0, atol=1e-9 * np.nanmax(np.abs(want)), equal_nan=True)
 
 
-def test_a_gap_or_a_dropout_restarts_it():
+@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+def test_a_gap_or_a_dropout_restarts_it(smoothing):
     keys, p, q, valid = _awkward(False)
-    whole = posedot.estimate(keys, p, q, method="smoother", valid=valid)
+    whole = posedot.estimate(keys, p, q, method="smoother", valid=valid, smoothing=smoothing)
     for lo, hi in ((0, 400), (410, 900), (900, len(keys))):  # the pieces between the dropout and the gap
-        alone = posedot.estimate(keys[lo:hi], p[lo:hi], q[lo:hi], method="smoother")
+        alone = posedot.estimate(keys[lo:hi], p[lo:hi], q[lo:hi], method="smoother", smoothing=smoothing)
         for k in BODY:
             np.testing.assert_allclose(getattr(whole, k)[lo:hi], getattr(alone, k), rtol=0, atol=1e-12, equal_nan=True)
         assert np.array_equal(whole.valid[lo:hi], whole.n[lo:hi] >= 5)  # n: the samples from the start to the lag's end
         assert whole.n[lo] == 1 + np.sum(keys[lo + 1:hi] <= keys[lo] + 0.06)
 
 
-def test_no_estimate_uses_a_pose_more_than_lag_later_and_each_comes_out_then():
+@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+def test_no_estimate_uses_a_pose_more_than_lag_later_and_each_comes_out_then(smoothing):
     t = jittered_times(600, 200.0, seed=8)
     tr = truth(t)
     p, q = noisy(tr, 3e-4, 0.2, seed=8)
     lag = 0.05
-    ref = posedot.estimate(t, p, q, method="smoother", lag=lag)
+    ref = posedot.estimate(t, p, q, method="smoother", lag=lag, smoothing=smoothing)
     k = 300
     later = t > t[k] + lag
     p2, q2 = p.copy(), q.copy()
     p2[later] += 0.3  # a jump after the lag: pose k's estimate must not move
     q2[later] = quat.multiply(q2[later], quat.from_rotvec(np.array([0.5, 0.0, 0.0])))
-    moved = posedot.estimate(t, p2, q2, method="smoother", lag=lag)
+    moved = posedot.estimate(t, p2, q2, method="smoother", lag=lag, smoothing=smoothing)
     for f in BODY:
         assert np.array_equal(getattr(ref, f)[: k + 1], getattr(moved, f)[: k + 1]), f
-    s = posedot.StreamingEstimator(method="smoother", lag=lag)
+    s = posedot.StreamingEstimator(method="smoother", lag=lag, smoothing=smoothing)
     for i in range(len(t)):
         out = s.push(float(t[i]), p[i], q[i]).estimates
         assert all(t[i] > tk + lag for tk in out.t)  # emitted once a pose past its lag arrives...
@@ -168,18 +173,18 @@ def test_no_estimate_uses_a_pose_more_than_lag_later_and_each_comes_out_then():
 
 @settings(max_examples=25, deadline=None)
 @given(rotvec=st.lists(st.floats(-3, 3), min_size=3, max_size=3), shift_ns=st.integers(-10**12, 10**12),
-       flips=st.integers(0, 2**31))
-def test_world_rotation_time_shift_and_signs_leave_the_body_frame_outputs(rotvec, shift_ns, flips):
+       flips=st.integers(0, 2**31), smoothing=st.sampled_from([None, "adaptive"]))
+def test_world_rotation_time_shift_and_signs_leave_the_body_frame_outputs(rotvec, shift_ns, flips, smoothing):
     t = jittered_times(400, 250.0, seed=9)
     tr = truth(t, speed=0.7)
     p, q = noisy(tr, 3e-4, 0.2, seed=9)
     keys = 1_700_000_000_000_000_000 + np.round(t * 1e9).astype(np.int64)
-    ref = posedot.estimate(keys, p, q, method="smoother")
+    ref = posedot.estimate(keys, p, q, method="smoother", smoothing=smoothing)
     r = quat.from_rotvec(np.array(rotvec))
     signs = np.where((flips >> (np.arange(len(t)) % 31)) & 1, -1.0, 1.0)[:, None]
     p2 = quat.rotate(np.tile(r, (len(t), 1)), p) + np.array([1.0, -2.0, 0.5])
     q2 = quat.multiply(np.tile(r, (len(t), 1)), q) * signs
-    got = posedot.estimate(keys + shift_ns, p2, q2, method="smoother")
+    got = posedot.estimate(keys + shift_ns, p2, q2, method="smoother", smoothing=smoothing)
     for k in BODY + ("sigma_v", "sigma_omega", "sigma_a", "sigma_alpha"):
         a, b = getattr(ref, k), getattr(got, k)
         assert np.nanmax(np.abs(a - b)) <= 1e-9 * np.nanmax(np.abs(a)) + 1e-12, k
@@ -192,6 +197,7 @@ def test_world_rotation_time_shift_and_signs_leave_the_body_frame_outputs(rotvec
     ({"method": "smoother", "lag": -1}, "lag must be"),
     ({"method": "smoother", "smoothing": (0.01,)}, "two time scales"),
     ({"method": "smoother", "smoothing": (0.01, 0.0)}, "orientation must be a positive"),
+    ({"method": "smoother", "smoothing": "auto"}, "or 'adaptive', not 'auto'"),
     ({"method": "smoother", "min_samples": 4}, "at least 5|>= 5"),
 ])
 def test_bad_settings_are_named(kw, msg):
@@ -234,8 +240,8 @@ def test_times_must_keep_increasing_across_a_dropout_and_a_flush():
 @settings(max_examples=60, deadline=None)
 @given(steps=st.lists(st.floats(1e-9, 10.0), min_size=1, max_size=80),
        values=st.lists(st.floats(-1e300, 1e300, allow_nan=False), min_size=7, max_size=7),
-       bodies=st.integers(1, 3), seed=st.integers(0, 2**31))
-def test_any_finite_input_gives_one_estimate_per_pose_and_only_finite_valid_ones(steps, values, bodies, seed):
+       bodies=st.integers(1, 3), seed=st.integers(0, 2**31), smoothing=st.sampled_from([None, "adaptive"]))
+def test_any_finite_input_gives_one_estimate_per_pose_and_only_finite_valid_ones(steps, values, bodies, seed, smoothing):
     """Fuzz: wild steps (1 ns to 10 s), wild positions, random rotations, interleaved bodies, dropouts."""
     rng = np.random.default_rng(seed)
     n = len(steps)
@@ -245,7 +251,7 @@ def test_any_finite_input_gives_one_estimate_per_pose_and_only_finite_valid_ones
     q /= np.linalg.norm(q, axis=1)[:, None]
     slots = rng.integers(0, bodies, n)
     valid = rng.random(n) > 0.1
-    engine = MultiSmoother(bodies, lag=float(abs(values[3]) % 0.2), capacity=2)
+    engine = MultiSmoother(bodies, lag=float(abs(values[3]) % 0.2), capacity=2, smoothing=smoothing)
     got, est, codes = engine.push(slots, t, np.nan_to_num(p), q, valid)
     rest_slots, rest, _ = engine.flush()
     every = posedot.Estimates.concat([est, rest], est.window, "centered", method="smoother")
@@ -254,3 +260,49 @@ def test_any_finite_input_gives_one_estimate_per_pose_and_only_finite_valid_ones
     rows = np.concatenate([getattr(every, k) for k in BODY + ("v_world", "a_world", "sigma_v", "sigma_omega", "sigma_a",
                                                                  "sigma_alpha")], axis=1)
     assert np.isfinite(rows[every.valid]).all() and np.isnan(rows[~every.valid]).all()
+
+
+def test_adaptive_time_scales_follow_slow_motion_and_keep_fast_motion_s():
+    """Slow motion with mocap-like noise: the adaptive scales grow, and ω and a come out far better than at the
+    fixed defaults (which were tuned for BROAD's fast trials); fast motion keeps them near the defaults."""
+    t = jittered_times(3000, 285.7, jitter=0.05, seed=11)
+    for speed, better in ((0.3, 0.35), (6.0, 1.05)):
+        tr = truth(t, speed=speed)
+        p, q = noisy(tr, 2e-4, 0.05, seed=12)
+        rows = slice(400, -100)
+        err = {}
+        for smoothing in (None, "adaptive"):
+            est = posedot.estimate(t, p, q, method="smoother", smoothing=smoothing)
+            err[smoothing] = [float(np.sqrt(np.mean((getattr(est, k)[rows] - tr[k][rows]) ** 2))) for k in ("omega", "a")]
+        assert all(a < better * f for a, f in zip(err["adaptive"], err[None])), (speed, err)
+
+
+def test_a_switch_of_time_scale_leaves_every_pending_estimate_as_it_was():
+    """rescale (white-box): the live ring in the new scale gives the same physical estimates, to rounding."""
+    from posedot.regression import N_OUT
+    from posedot.smoother_adapt import rescale
+    from posedot.smoother_back import estimate_row
+    from posedot.smoother_kernel import I_END, I_FROZEN, I_NEXT, I_STEADY, S_T
+
+    t = jittered_times(800, 285.7, jitter=0.1, seed=13)
+    tr = truth(t, speed=1.5)
+    p, q = noisy(tr, 2e-4, 0.1, seed=14)
+    engine = MultiSmoother(1, lag=0.1)
+    engine.push(np.zeros(len(t), np.int64), t, p, q)
+    st_ = (engine._ring, engine._slot_f, engine._slot_i, engine._ctab)
+
+    def pending_rows():
+        out = []
+        for k in range(int(st_[2][0, I_NEXT]), int(st_[2][0, I_END])):
+            row = np.zeros(N_OUT)
+            estimate_row(0, k, int(st_[2][0, I_END]) - 1, *st_, st_[1][0, S_T], st_[1][0, S_T + 1], 5, engine._work, row)
+            out.append(row)
+        return np.array(out)
+
+    engine._slot_i[0, I_FROZEN] = engine._slot_i[0, I_STEADY] = 0  # both by the full pass (the frozen one tables σ)
+    before = pending_rows()
+    rescale(0, 2.0 ** 1.5, engine._ring, engine._slot_f, engine._slot_i)
+    engine._slot_f[0, S_T:S_T + 2] *= 2.0 ** 1.5
+    after = pending_rows()
+    assert len(before) > 20
+    np.testing.assert_allclose(after, before, rtol=1e-9, atol=1e-12 * np.abs(before).max())

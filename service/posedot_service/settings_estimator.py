@@ -25,7 +25,8 @@ class EstimatorSettings(_Section):
     max_gap: PositiveFloat | None = None  # default: the window (0.1 s with window_samples); smoother: max(lag, 0.1 s)
     min_samples: int = Field(default=3, ge=3)  # smoother: 5 unless set, and at least 5
     lag: NonNegativeFloat | None = None  # smoother: seconds of poses after each that it uses (default 0.06)
-    smoothing: tuple[PositiveFloat, PositiveFloat] | None = None  # smoother: time scales of position, orientation
+    # smoother: time scales of position, orientation (s), or "adaptive": from the defaults up, as the motion asks
+    smoothing: tuple[PositiveFloat, PositiveFloat] | Literal["adaptive"] | None = None
 
     @model_validator(mode="after")
     def _one_method(self):

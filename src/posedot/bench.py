@@ -149,10 +149,12 @@ def bench_smoother(repeat: int, quick: bool) -> dict:
     cases = {
         "batch_window": lambda: estimate(t, p, q, window=0.02),
         "batch_smoother": lambda: estimate(t, p, q, method="smoother"),
+        "batch_smoother_adaptive": lambda: estimate(t, p, q, method="smoother", smoothing="adaptive"),
         "compiled_window": compiled(lambda: MultiStreamingEstimator(1, window=0.02)),
         "compiled_smoother": compiled(lambda: MultiSmoother(1)),
         "compiled_smoother_causal": compiled(lambda: MultiSmoother(1, mode="causal")),
         "compiled_smoother_lag_0.5": compiled(lambda: MultiSmoother(1, lag=0.5)),  # 143 samples in the lag: O(1) a pose
+        "compiled_smoother_adaptive": compiled(lambda: MultiSmoother(1, smoothing="adaptive")),
         "push_window": one_by_one(window=0.02),
         "push_smoother": one_by_one(method="smoother"),
     }
@@ -243,10 +245,11 @@ def main(args) -> int:
     sm = result["smoother"]
     u = sm["us_per_pose"]
     print(f"smoother (default lag 0.06 s) beside the window (0.02 s), us per pose, {sm['poses']} poses at {sm['rate_hz']:g} Hz:")
-    print(f"  batch: smoother {u['batch_smoother']:.3f}, window {u['batch_window']:.3f} (window on {numba.get_num_threads()} threads)")
+    print(f"  batch: smoother {u['batch_smoother']:.3f} (adaptive {u['batch_smoother_adaptive']:.3f}), window "
+          f"{u['batch_window']:.3f} (window on {numba.get_num_threads()} threads)")
     print(f"  compiled streaming, 1000 poses a push: smoother {u['compiled_smoother']:.3f} (causal {u['compiled_smoother_causal']:.3f}), "
           f"window {u['compiled_window']:.3f}; smoother at lag 0.5 s (143 samples in the lag) "
-          f"{u['compiled_smoother_lag_0.5']:.3f}")
+          f"{u['compiled_smoother_lag_0.5']:.3f}, adaptive {u['compiled_smoother_adaptive']:.3f}")
     print(f"  StreamingEstimator.push, pose by pose: smoother {u['push_smoother']:.2f}, window {u['push_window']:.2f}")
     lit = result["literal"]
     print(

@@ -22,6 +22,10 @@ def _floats(n: int, what: str):
     return parse
 
 
+def _smoothing(text: str):
+    return text if text == "adaptive" else _floats(2, "--smoothing (or adaptive)")(text)
+
+
 def _names(n: int, what: str):
     def parse(text: str):
         names = tuple(v.strip() for v in text.split(","))
@@ -100,8 +104,9 @@ def _add_method_args(p, several: bool = False) -> None:
         p.add_argument("--method", choices=("window", "smoother"), default="window",
                        help="the paper's sliding window (default) or the fixed-lag smoother")
     p.add_argument("--lag", type=_non_negative, metavar="S", help="smoother: seconds of poses after each one that it uses (default 0.06)")
-    p.add_argument("--smoothing", type=_floats(2, "--smoothing"), metavar="TP,TO",
-                   help="smoother: the time scales of position and orientation, s (default 0.012,0.007)")
+    p.add_argument("--smoothing", type=_smoothing, metavar="TP,TO|adaptive",
+                   help="smoother: the time scales of position and orientation, s (default 0.012,0.007), or adaptive: "
+                        "from those up to 11x, following the motion")
 
 
 def _methods(text: str) -> list[str]:

@@ -17,8 +17,9 @@ from numba import njit
 
 from .regression import N_OUT, OUT_VALID
 from .samples import sample_problem
+from .smoother_adapt import LEVEL_STEP, adapt, start_scouts
 from .smoother_back import estimate_row
-from .smoother_kernel import C_WIDTH, I_C_LEN, I_END, I_NEXT, I_OPEN, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, forward, start_segment
+from .smoother_kernel import C_WIDTH, I_ADAPT, I_C_LEN, I_END, I_NEXT, I_OPEN, I_SEG, LEVELS, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, S_HREF, S_T, forward, start_segment
 from .smoother_model import N
 from .timebase import beyond, edge_resolution, span
 from .validation import QUAT_NORM_TOLERANCE, check_quat_order, finite_number, to_wxyz
@@ -37,18 +38,22 @@ class Smoothing:
     orientation: float
     max_gap: float
     min_samples: int
+    adaptive: bool = False  # the time scales follow the motion from (position, orientation) up (smoother_adapt)
 
     @classmethod
     def of(cls, lag=None, smoothing=None, max_gap=None, min_samples=None, mode="centered") -> "Smoothing":
         """Validated settings: lag (s, ≥ 0; causal mode is lag 0, the filter alone), smoothing (T_position,
-        T_orientation) s."""
+        T_orientation) s, or "adaptive": from DEFAULT_SMOOTHING up to ADAPTIVE_RANGE times it, as the motion asks."""
         if mode not in ("centered", "causal"):
             raise ValueError(f"mode must be 'centered' or 'causal', not {mode!r}")
         min_samples = MIN_SAMPLES if min_samples is None else min_samples
         lag = DEFAULT_LAG if lag is None else lag
         if not finite_number(lag) or lag < 0:
             raise ValueError(f"lag must be a number of seconds >= 0, not {lag!r}")
-        smoothing = DEFAULT_SMOOTHING if smoothing is None else smoothing
+        adaptive = isinstance(smoothing, str) and smoothing == "adaptive"
+        smoothing = DEFAULT_SMOOTHING if smoothing is None or adaptive else smoothing
+        if isinstance(smoothing, str):
+            raise ValueError(f"smoothing must be two time scales (position, orientation) in seconds or 'adaptive', not {smoothing!r}")
         try:
             tp, to = smoothing
         except (TypeError, ValueError):
@@ -62,7 +67,11 @@ class Smoothing:
         if not (isinstance(min_samples, (int, np.integer)) and not isinstance(min_samples, bool) and min_samples >= MIN_SAMPLES):
             raise ValueError(f"min_samples must be an integer >= {MIN_SAMPLES} for the smoother (a cubic per axis and the noise), "
                              f"not {min_samples!r}")
-        return cls(0.0 if mode == "causal" else float(lag), float(tp), float(to), float(max_gap), int(min_samples))
+        return cls(0.0 if mode == "causal" else float(lag), float(tp), float(to), float(max_gap), int(min_samples), adaptive)
+
+    def longest(self) -> float:
+        """The longest time scale either chain may run at."""
+        return max(self.position, self.orientation) * (ADAPTIVE_RANGE if self.adaptive else 1.0)
 
 
 def check_method(method, window=None, window_samples=None, lag=None, smoothing=None) -> None:
@@ -75,14 +84,16 @@ def check_method(method, window=None, window_samples=None, lag=None, smoothing=N
         raise ValueError("lag and smoothing apply to method='smoother'")
 
 
+ADAPTIVE_RANGE = LEVEL_STEP ** (LEVELS - 1)
 SETTLE = 50  # time scales after which a segment's start no longer shows (measured: 1e-9 of scale at 40, 1e-11 at 50)
 
 
 def settle_time(smoothing=None, lag=None) -> float:
     """Seconds of poses before t that make its estimate what the whole history gives, to 1e-9 of scale: the
-    start of a segment fades over SETTLE time scales (re-estimates, and a restore whose start was trimmed)."""
-    smoothing = DEFAULT_SMOOTHING if smoothing is None else smoothing
-    return SETTLE * max(smoothing) + (DEFAULT_LAG if lag is None else lag)
+    start of a segment fades over SETTLE time scales (re-estimates, and a restore whose start was trimmed).
+    Adaptive time scales also remember which level the history chose: the same poses from the segment's
+    start give the same estimates, but a later start may switch at other samples."""
+    return SETTLE * Smoothing.of(lag, smoothing).longest() + (DEFAULT_LAG if lag is None else lag)
 
 
 def default_max_gap(lag: float) -> float:
@@ -91,11 +102,11 @@ def default_max_gap(lag: float) -> float:
 
 
 @njit(cache=True)
-def _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o):
+def _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key, o_n, o_rows, o):
     """Estimate the slot's next pending pose from every sample it has (up to its lag), into output row o."""
     cap = ring.shape[1]
     k, m = slot_i[b, I_NEXT], slot_i[b, I_END] - 1
-    o_n[o] = estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, o_rows[o])
+    o_n[o] = estimate_row(b, k, m, ring, slot_f, slot_i, ctab, slot_f[b, S_T], slot_f[b, S_T + 1], min_n, work, o_rows[o])
     o_slot[o], o_key[o] = b, rkeys[b, k % cap]
     o_rows[o, N_OUT:] = ring[b, k % cap, RAW:RAW + 7]
     slot_i[b, I_NEXT] = k + 1
@@ -103,10 +114,10 @@ def _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot
 
 
 @njit(cache=True)
-def _close(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o):
+def _close(b, ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key, o_n, o_rows, o):
     """The segment ends: every pending estimate, from the samples it has."""
     while slot_i[b, I_NEXT] < slot_i[b, I_END]:
-        o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows, o)
+        o = _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key, o_n, o_rows, o)
     slot_i[b, I_OPEN] = 0
     return o
 
@@ -117,7 +128,7 @@ def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, la
     """Samples first.. in order, estimates into the outputs from row o on; returns (the next output row, the first
     sample not done: a full ring to grow). has_last: the slot has a last time (which the next must pass)."""
     cap = ring.shape[1]
-    args = (ring, rkeys, slot_f, slot_i, ctab, tp, to, min_n, work, o_slot, o_key, o_n, o_rows)
+    args = (ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key, o_n, o_rows)
     if flush_all:
         for b in range(slot_i.shape[0]):
             o = _close(b, *args, o)
@@ -138,11 +149,13 @@ def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, la
             return o, s
         last_key[b], has_last[b] = key, True
         j = slot_i[b, I_END]
+        h = (key - rkeys[b, (j - 1) % cap]) * unit
         if not slot_i[b, I_OPEN]:
-            start_segment(b, j, p[s], q[s], ring, slot_f, slot_i, cap)
+            start_segment(b, j, p[s], q[s], ring, slot_f, slot_i, cap, tp, to)
+            if slot_i[b, I_ADAPT]:
+                start_scouts(b, slot_f)
             slot_i[b, I_OPEN] = 1
-        elif not forward(b, j, key, p[s], q[s], (key - rkeys[b, (j - 1) % cap]) * unit, ring, slot_f, slot_i, tp, to, tau,
-                         work):
+        elif not forward(b, j, key, p[s], q[s], h, ring, slot_f, slot_i, tau, work):
             o = _close(b, *args, o)  # an outlier: the segment ends before it, it has no estimate, the next starts anew
             o_slot[o], o_key[o], o_n[o] = b, key, 0
             o_rows[o, :OUT_VALID] = np.nan
@@ -155,6 +168,8 @@ def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, la
         ring[b, r, RAW:RAW + 3] = p[s]
         ring[b, r, RAW + 3:RAW + 7] = q[s]
         slot_i[b, I_END] = j + 1
+        if slot_i[b, I_ADAPT] and j > slot_i[b, I_SEG]:
+            adapt(b, j, q[s], h, slot_f[b, S_HREF] if slot_f[b, S_HREF] > 0 else h, ring, slot_f, slot_i, tp, to, work)
         while slot_i[b, I_NEXT] < slot_i[b, I_END] and not beyond(rkeys[b, slot_i[b, I_NEXT] % cap] + lag, key, 0, rel, res):
             o = _emit_next(b, *args, o)
     return o, len(slots)
@@ -184,6 +199,7 @@ class MultiSmoother:
         self._last_key = np.zeros(slots, self._kd)
         self._has_last = np.zeros(slots, np.bool_)
         self._work = np.zeros((N_WORK, N, N))
+        self._slot_i[:, I_ADAPT] = LEVELS if cfg.adaptive else 0
 
     @property
     def slots(self) -> int:
@@ -195,6 +211,7 @@ class MultiSmoother:
     def reset_slot(self, slot: int) -> None:
         """Forget a slot's stream (its pending estimates too), for a new body."""
         self._slot_i[slot] = 0
+        self._slot_i[slot, I_ADAPT] = LEVELS if self.settings.adaptive else 0
         self._slot_f[slot] = 0.0
         self._ctab[slot] = -1.0  # no σ tabled under an epoch the new body will count again
         self._has_last[slot] = False
@@ -203,6 +220,8 @@ class MultiSmoother:
         grow = lambda a: np.concatenate([a, np.zeros((count,) + a.shape[1:], a.dtype)])  # noqa: E731
         for name in ("_ring", "_rkeys", "_slot_f", "_slot_i", "_ctab", "_last_key", "_has_last"):
             setattr(self, name, grow(getattr(self, name)))
+        if count:
+            self._slot_i[-count:, I_ADAPT] = LEVELS if self.settings.adaptive else 0
 
     def push(self, slots, t, p, q, valid=None):
         """Poses (slot, t, p, q[, valid]) in arrival order -> (slot per estimate, Estimates, codes per pose)."""

@@ -44,14 +44,22 @@ NN = N * N
 PF, QF, OF, NU, DP, DO, GP, KG, CF, HH, LAM, SF, RAW, N_RING = _blocks(
     3 * N, 4, 3 * (N - 1), 6, 3 * N, 3 * N, 2 * NN, 2 * N, 2 * NN, 1, 2, 6 * N, 7)
 # per-slot float state: P_f and C_f of both chains, the scales' sums, σ² cached, the covariance's step, the frozen
-# gains G, C_f, K and S, the reference step and the steps' running mean, the frozen pass's newer sum (N×3 each)
-S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S, S_HREF, S_HMEAN, S_B, N_SLOT_F = _blocks(
-    2 * NN, 2 * NN, 4, 2 * N, 1, 2 * NN, 2 * NN, 2 * N, 2, 1, 1, 6 * N)
+# gains G, C_f, K and S, the reference step and the steps' running mean, the frozen pass's newer sum (N×3 each),
+# the time scales in use (position, orientation), the adaptive bandwidth's scouts (smoother_adapt) and their step
+LEVELS = 8  # adaptive: time scales base · LEVEL_STEP^i, i < LEVELS
+HORIZON = 3  # adaptive: samples ahead a scout predicts (past the 120 Hz knots of interpolated mocap)
+SC_X, SC_D, SC_CRIT, SC_PRED, SC_W = _blocks(3 * (N - 1), 3, 1, 3 * HORIZON)
+# adaptive: each level's steady state per chain (P_f, C_f, G, K, S), for the step S_LVH
+LV_PF, LV_CF, LV_G, LV_K, LV_S, LV_W = _blocks(NN, NN, NN, N, 1)
+S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S, S_HREF, S_HMEAN, S_B, S_T, S_SC, S_LV, S_LVH, N_SLOT_F = _blocks(
+    2 * NN, 2 * NN, 4, 2 * N, 1, 2 * NN, 2 * NN, 2 * N, 2, 1, 1, 6 * N, 2, LEVELS * SC_W, 2 * LEVELS * LV_W, 1)
 # per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
 # the freeze's epoch (σ tabled under it), the segment open; the frozen pass's split sample, the first sample with
-# a suffix sum, the newest sample in the newer sum, and the epoch they were made under
-I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_EPOCH, I_OPEN, I_SPLIT, I_SUFFIX, I_NEWER, I_SUM_EPOCH = range(12)
-N_SLOT_I = 12
+# a suffix sum, the newest sample in the newer sum, and the epoch they were made under; adaptive: the levels
+# (0: fixed time scales), the level in use and the switches made
+I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_EPOCH, I_OPEN, I_SPLIT, I_SUFFIX, I_NEWER, I_SUM_EPOCH, I_ADAPT, \
+    I_LEVEL, I_SWITCHES = range(15)
+N_SLOT_I = 15
 # per-slot table columns (ctab, one row per count i of samples): c_i = G^i K (N each), σ² for lag length i (2N),
 # the epoch those σ² are of, G^i (N×N each)
 C_C, C_VAR, C_EPOCH, C_POW, C_WIDTH = _blocks(2 * N, 2 * N, 1, 2 * NN)
@@ -65,9 +73,11 @@ MEAN_STEPS = 64
 
 
 @njit(cache=True)
-def start_segment(b, j, p, q, ring, slot_f, slot_i, cap):
-    """Sample j opens a segment: the state is the pose itself, its derivatives unknown."""
+def start_segment(b, j, p, q, ring, slot_f, slot_i, cap, tp, to):
+    """Sample j opens a segment at the time scales (tp, to): the state is the pose itself, its derivatives unknown."""
     r = j % cap
+    slot_f[b, S_T], slot_f[b, S_T + 1] = tp, to
+    slot_i[b, I_LEVEL] = 0
     ring[b, r, :RAW] = 0.0
     for a in range(3):
         ring[b, r, PF + a] = p[a]
@@ -255,14 +265,15 @@ def _states(b, r, rp, p, q, ring, work):
 
 
 @njit(cache=True)
-def forward(b, j, key, p, q, h, ring, slot_f, slot_i, tp, to, tau, work):
-    """The filter's step for sample j (the slot's j-th) of slot b, h seconds after the one before.
+def forward(b, j, key, p, q, h, ring, slot_f, slot_i, tau, work):
+    """The filter's step for sample j (the slot's j-th) of slot b, h seconds after the one before, at the slot's
+    time scales.
 
     Returns False, and leaves the step for the caller to undo by a new segment, when the pose is an
     outlier: its innovation is not finite, or over OUTLIER sigma of the noise the segment has shown."""
     cap = ring.shape[1]
     r, rp = j % cap, (j - 1) % cap
-    _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work)
+    _covariances(b, r, rp, h, ring, slot_f, slot_i, slot_f[b, S_T], slot_f[b, S_T + 1], work)
     ring[b, r, HH] = h
     nis = _states(b, r, rp, p, q, ring, work)
     for chain in range(2):
