@@ -171,14 +171,16 @@ def build_parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=_lazy("posedot.offline", "cmd_plot"))
 
     b = sub.add_parser("bench", help="run a benchmark and print its figures")
-    b.add_argument("suite", choices=("core", "service", "store"),
-                   help="what to measure: the numerical core, the service end to end, or the durable history's writes")
+    b.add_argument("suite", choices=("core", "service", "store", "slow"),
+                   help="what to measure: the numerical core, the service end to end, the durable history's writes, or "
+                        "accuracy on slow motion with a real mocap's noise (--input)")
     b.add_argument("--repeat", type=int, default=5, help="runs per figure; the median is quoted (default 5)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke test")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     b.add_argument("--case", action="append", metavar="NAME", help="service: run only this case (repeatable; default: all but the knees): per_pose_36k, per_pose_100k, "
                         "frames_300k, latency_20k, puts, knee_per_pose, knee_frames (the rate stepped to the highest with zero loss)")
     b.add_argument("--duration", type=float, metavar="S", help="service: seconds of load per run, instead of each case's own")
+    b.add_argument("--input", action="append", metavar="FILE", help="slow: a BROAD-format CSV whose rest-phase noise to use (repeatable)")
     b.add_argument("--warmup", type=float, default=1.0, metavar="S",
                    help="service: seconds of load before the measured ones, left out of the latency figures (default 1)")
     b.set_defaults(func=_bench)
@@ -201,6 +203,10 @@ def _bench(args) -> int:
         from posedot_service import bench_store
 
         return bench_store.main(args)
+    if args.suite == "slow":
+        from . import bench_slow
+
+        return bench_slow.main(args)
     try:
         import scipy  # noqa: F401 - the baseline that bench core compares with
     except ImportError:

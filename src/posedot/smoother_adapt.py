@@ -3,17 +3,17 @@
 Beside the smoother, LEVELS scout filters track the orientation, scout i with
 the time scale T_o · LEVEL_STEP^i and steady-state gains. Each predicts the
 orientation HORIZON samples ahead; the squared error of that prediction, once
-the sample arrives, goes into an exponential mean over CRIT_TAU seconds. The
-smoother runs at the level whose mean, times MARGIN^i, is least (both chains
-scale together, from the segment's start at level 0), switching whenever
-another level is better: with no hysteresis the choice depends only on the
-scouts, which forget, so a replay from another start soon makes the same
-choices (settle_time). Predicting past the next sample matters:
+the sample arrives, goes into an exponential mean over CRIT_TAU seconds.
+Every DECIDE seconds of the segment (counted in samples from its start, at
+level 0) the smoother moves to the level whose mean, times MARGIN^i, is
+least; both chains scale together. Predicting past the next sample matters:
 BROAD's mocap is 120 Hz interpolated to 285.7 Hz, and a one-step prediction
 rewards following the interpolated noise. A switch rescales the smoother's
-live ring to the new scale (the chains' states are x⁽ⁱ⁾Tⁱ) and lets its
-covariance converge anew, so its estimates stay those of one smoother whose
-process noise changed at that sample.
+live ring to the new scale (the chains' states are x⁽ⁱ⁾Tⁱ, so its pending
+estimates do not move) and loads the new level's steady covariance and gains
+(tabled once per step size), so nothing reconverges. The choices depend on
+the segment's history: a replay from its start makes the same ones, a replay
+from later may switch at other samples.
 """
 
 from __future__ import annotations

@@ -1,0 +1,94 @@
+"""posedot bench slow: accuracy on slow motion with a real mocap's noise, where the truth is known.
+
+BROAD's trials are fast; its held-out trials include slow ones. This builds
+slow trials from a BROAD-format file: a known smooth motion (synthetic.truth
+at a speed factor), sampled at 120 Hz and linearly interpolated to the file's
+rate as BROAD's mocap was, composed with the noise of the file's longest rest
+phase (the real poses minus their mean, in the world frame). Every method is
+then scored against the exact ω and a_world.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import quaternion as quat
+from .batch import estimate
+from .synthetic import truth
+
+SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0)
+WINDOWS = (0.02, 0.03, 0.05, 0.1, 0.2, 0.3)
+KNOTS_HZ = 120.0  # BROAD's cameras
+EDGE = 0.3  # s left out at each end
+
+
+def rest_noise(path):
+    """(times from 0, position noise, world-frame orientation noise) of the file's longest rest run."""
+    from .recordings import read_pose_csv
+
+    tab = read_pose_csv(path, extra_columns=("moving",))
+    ok = tab.present & (np.asarray(tab.extra["moving"]) == 0)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
+    starts, ends = edges[::2], edges[1::2]
+    if len(starts) == 0:
+        raise ValueError(f"{path}: no rest phase (moving == 0 with a pose) to take the noise from")
+    i = int(np.argmax(ends - starts))
+    sl = slice(starts[i], ends[i])
+    t = np.asarray(tab.t, float)[sl]
+    p, q = tab.p[sl], quat.make_continuous(tab.q[sl])
+    mean_q = q.mean(axis=0) / np.linalg.norm(q.mean(axis=0))
+    return t - t[0], p - p.mean(axis=0), quat.multiply(q, np.broadcast_to(quat.conjugate(mean_q), q.shape))
+
+
+def slow_trial(t, p_noise, q_noise, speed):
+    """Poses of the known motion at this speed, as 120 Hz mocap interpolated to t, with the rest noise."""
+    knots = np.arange(int(t[-1] * KNOTS_HZ) + 2) / KNOTS_HZ
+    at = truth(knots, speed)
+    qk = quat.make_continuous(at["q"])
+    lerp = lambda v: np.stack([np.interp(t, knots, v[:, i]) for i in range(v.shape[1])], axis=1)  # noqa: E731
+    q = lerp(qk)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return lerp(at["p"]) + p_noise, quat.multiply(q_noise, q), truth(t, speed)
+
+
+def _rms(est, ref, key, t):
+    use = est.valid & (t > t[0] + EDGE) & (t < t[-1] - EDGE)
+    return float(np.sqrt(np.mean((getattr(est, key)[use] - ref[key][use]) ** 2)))
+
+
+def run(path) -> list[dict]:
+    t, p_noise, q_noise = rest_noise(path)
+    rows = []
+    for speed in SPEEDS:
+        p, q, ref = slow_trial(t, p_noise, q_noise, speed)
+        runs = {f"window {w:g}": estimate(t, p, q, window=w) for w in WINDOWS}
+        runs["smoother"] = estimate(t, p, q, method="smoother")
+        runs["adaptive"] = estimate(t, p, q, method="smoother", smoothing="adaptive")
+        err = {k: (_rms(e, ref, "omega", t), _rms(e, ref, "a_world", t)) for k, e in runs.items()}
+        rows.append({"speed": speed, "omega_rms": float(np.sqrt(np.mean(ref["omega"] ** 2))), "errors": err})
+    return rows
+
+
+def main(args) -> int:
+    from .offline import CommandError
+
+    if not args.input:
+        raise CommandError("bench slow needs --input FILE: a BROAD-format CSV with a moving column (e.g. ../shared/data/broad/07_*.csv)")
+    for path in args.input:
+        try:
+            rows = run(path)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
+        print(f"{path}: slow trials from its rest-phase noise; RMS error against the exact motion, ω rad/s and a_world m/s²")
+        for r in rows:
+            err = r["errors"]
+            windows = {k: v for k, v in err.items() if k.startswith("window")}
+            best_w = min(windows, key=lambda k: windows[k][0])
+            best_a = min(windows, key=lambda k: windows[k][1])
+            line = f"  speed {r['speed']:>4g} (|ω| RMS {r['omega_rms']:.2f}): best window ω {windows[best_w][0]:.4f} ({best_w[7:]} s), " \
+                   f"a {windows[best_a][1]:.3f} ({best_a[7:]} s)"
+            for k in ("smoother", "adaptive"):
+                w, a = err[k]
+                line += f"; {k} ω {w:.4f} ({w / windows[best_w][0]:.2f}x), a {a:.3f} ({a / windows[best_a][1]:.2f}x)"
+            print(line)
+    return 0
