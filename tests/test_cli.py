@@ -148,6 +148,31 @@ def test_bench_quick_runs():
     assert "max/min" in proc.stdout and "savgol" in proc.stdout and "speed-up" in proc.stdout
 
 
+def test_bench_slow_builds_slow_trials_from_a_rest_phase(tmp_path):
+    """A file with 20 s of rest (white noise about a fixed pose) and a moving row: the slow trials come out, and the
+    adaptive time scales beat the fixed ones on the slowest; a file with no rest phase is refused by name."""
+    n = 5714  # 20 s at 285.7 Hz
+    rng = np.random.default_rng(3)
+    t = np.arange(n + 1) / 285.714
+    p = np.array([0.1, -0.5, 1.2]) + 2e-4 * rng.standard_normal((n + 1, 3))
+    q = posedot.quaternion.multiply(np.tile([0.9, 0.1, 0.3, 0.3] / np.linalg.norm([0.9, 0.1, 0.3, 0.3]), (n + 1, 1)),
+                                    posedot.quaternion.from_rotvec(1e-3 * rng.standard_normal((n + 1, 3))))
+    src = tmp_path / "rest.csv"
+    with open(src, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "px", "py", "pz", "qw", "qx", "qy", "qz", "moving"])
+        for k in range(n + 1):
+            w.writerow([repr(float(t[k])), *map(repr, p[k].tolist()), *map(repr, q[k].tolist()), int(k == n)])
+    out = run("bench", "slow", "--input", src).stdout
+    lines = [ln for ln in out.splitlines() if ln.strip().startswith("speed")]
+    assert len(lines) == 5, out
+    slowest = lines[0]
+    ratio = {k: float(slowest.split(f"; {k} ω ")[1].split("(")[1].split("x")[0]) for k in ("smoother", "adaptive")}
+    assert ratio["adaptive"] < 0.5 * ratio["smoother"], slowest
+    proc = run("bench", "slow", "--input", DATA / "broad_07_excerpt.csv", check=False)
+    assert proc.returncode == 2 and "no rest phase" in proc.stderr, proc.stderr
+
+
 def test_window_samples_on_the_command_line(tmp_path):
     t_ns = (1_700_000_000 * 10**9 + np.arange(300) * 5_000_000).astype(np.int64)  # 200 Hz, uniform
     tr = truth((t_ns - t_ns[0]) * 1e-9)

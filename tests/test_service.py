@@ -748,10 +748,12 @@ def test_a_sample_window_in_the_service(lab):
             assert np.nanmax(np.abs(got - want)) <= 1e-9 * np.nanmax(np.abs(want)), (mode, k)
 
 
-def test_the_smoother_in_the_service(lab):
-    """method = "smoother": both modes equal the core's batch smoother, and a re-estimate query uses it too."""
-    service, client = lab({"ESTIMATOR__MODES": '["causal", "centered"]', "ESTIMATOR__METHOD": "smoother",
-                           "ESTIMATOR__LAG": "0.04"})
+@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+def test_the_smoother_in_the_service(lab, smoothing):
+    """method = "smoother": both modes equal the core's batch smoother, and a re-estimate query uses it too (adaptive:
+    these 200 poses are within its settle time, so the re-estimate replays them from the segment's start)."""
+    env = {"ESTIMATOR__MODES": '["causal", "centered"]', "ESTIMATOR__METHOD": "smoother", "ESTIMATOR__LAG": "0.04"}
+    service, client = lab(env if smoothing is None else {**env, "ESTIMATOR__SMOOTHING": smoothing})
     out = Collector(client, "posedot/*/state")
     settle(client)
     t, p, q = _poses(n=200)
@@ -765,7 +767,7 @@ def test_the_smoother_in_the_service(lab):
     wait_for(lambda: len(out.messages("sm", "centered")) == 200, what="centred estimates")
     for mode, lag in (("causal", 0.0), ("centered", 0.04)):
         msgs = out.messages("sm", mode)
-        ref = posedot.estimate(t, p, q, method="smoother", lag=lag, mode=mode)
+        ref = posedot.estimate(t, p, q, method="smoother", lag=lag, mode=mode, smoothing=smoothing)
         assert [m["t"] for m in msgs] == t.tolist() and [m["valid"] for m in msgs] == ref.valid.tolist()
         assert all(m["window"] == lag for m in msgs)  # the smoother's lag
         for k in FIELDS:
@@ -774,7 +776,7 @@ def test_the_smoother_in_the_service(lab):
             assert np.nanmax(np.abs(got - want)) <= 1e-9 * np.nanmax(np.abs(want)), (mode, k)
     # the re-estimate runs the smoother on the retained poses (all 200 here), the service's default mode first
     states = [m for _, m in ok]
-    ref = posedot.estimate(t, p, q, method="smoother", lag=0.04, mode="causal")
+    ref = posedot.estimate(t, p, q, method="smoother", lag=0.04, mode="causal", smoothing=smoothing)
     assert [s["t"] for s in states] == t[20:121].tolist()
     got = np.array([s["omega"] for s in states])
     assert np.nanmax(np.abs(got - ref.omega[20:121])) <= 1e-9 * np.nanmax(np.abs(ref.omega))
