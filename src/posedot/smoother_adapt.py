@@ -68,7 +68,7 @@ from .smoother_kernel import (
     SC_W,
     SC_X,
 )
-from .smoother_model import N, predict_cov, quat_log_between, smoother_gain, start_cov, transition, update_cov
+from .smoother_model import N, noise_step, predict_cov, quat_log_between, smoother_gain, start_cov, transition, update_cov
 
 LEVEL_STEP = math.sqrt(2.0)
 CRIT_TAU = 0.25  # s: the prediction errors' memory
@@ -105,7 +105,7 @@ def _steady_tables(b, h, tp, to, slot_f, work):
                 for i in range(N):
                     for k in range(N):
                         a[i, k] = f[i, k] - gain[i] * f[0, k]
-                _noise_step(a, c, gain, tmp)
+                noise_step(a, c, gain, tmp)
                 if abs(pf[N - 1, N - 1] - old_p) <= TABLE_REL * old_p and abs(c[N - 1, N - 1] - old_c) <= TABLE_REL * old_c:
                     break
             o = S_LV + LV_W * (2 * level + chain)
@@ -117,23 +117,6 @@ def _steady_tables(b, h, tp, to, slot_f, work):
                 slot_f[b, o + LV_K + i] = gain[i]
             slot_f[b, o + LV_S] = s
     slot_f[b, S_LVH] = h
-
-
-@njit(cache=True)
-def _noise_step(a, c, gain, tmp):
-    """c = a c aᵀ + K Kᵀ (smoother_kernel._noise_cov, on small arrays)."""
-    for i in range(N):
-        for k in range(N):
-            acc = 0.0
-            for m in range(N):
-                acc += a[i, m] * c[m, k]
-            tmp[i, k] = acc
-    for i in range(N):
-        for k in range(N):
-            acc = gain[i] * gain[k]
-            for m in range(N):
-                acc += tmp[i, m] * a[k, m]
-            c[i, k] = acc
 
 
 @njit(cache=True)

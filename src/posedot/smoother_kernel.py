@@ -24,7 +24,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .smoother_model import N, predict_cov, quat_exp_right, quat_log_between, smoother_gain, start_cov, transition, update_cov
+from .smoother_model import N, noise_step, predict_cov, quat_exp_right, quat_log_between, smoother_gain, start_cov, transition, update_cov
 
 
 def _blocks(*sizes):
@@ -179,24 +179,13 @@ def _noise_cov(b, r, chain, f, gain, ring, slot_f, work):
         for k in range(N):
             a[i, k] = f[i, k] - gain[i] * f[0, k]
             c[i, k] = slot_f[b, base + N * i + k]
-    for i in range(N):
-        for k in range(N):
-            acc = 0.0
-            for m in range(N):
-                acc += a[i, m] * c[m, k]
-            tmp[i, k] = acc
+    noise_step(a, c, gain, tmp)
     steady = True
     for i in range(N):
+        old = slot_f[b, base + (N + 1) * i]
+        steady = steady and abs(c[i, i] - old) <= STEADY_REL * abs(old)
         for k in range(N):
-            acc = gain[i] * gain[k]
-            for m in range(N):
-                acc += tmp[i, m] * a[k, m]
-            if i == k:
-                old = slot_f[b, base + (N + 1) * i]
-                steady = steady and abs(acc - old) <= STEADY_REL * abs(old)
-            ring[b, r, CF + NN * chain + N * i + k] = acc
-    for i in range(NN):
-        slot_f[b, base + i] = ring[b, r, CF + NN * chain + i]
+            ring[b, r, CF + NN * chain + N * i + k] = slot_f[b, base + N * i + k] = c[i, k]
     return steady
 
 

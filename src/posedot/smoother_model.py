@@ -66,6 +66,23 @@ def update_cov(pp, pf, gain):
 
 
 @njit(cache=True)
+def noise_step(a, c, gain, tmp):
+    """c = a c aᵀ + K Kᵀ in place (the filter's error from unit measurement noise alone, a = F - K F[0])."""
+    for i in range(N):
+        for k in range(N):
+            acc = 0.0
+            for m in range(N):
+                acc += a[i, m] * c[m, k]
+            tmp[i, k] = acc
+    for i in range(N):
+        for k in range(N):
+            acc = gain[i] * gain[k]
+            for m in range(N):
+                acc += tmp[i, m] * a[k, m]
+            c[i, k] = acc
+
+
+@njit(cache=True)
 def start_cov(pf):
     """The posterior after a segment's first measurement under a diffuse prior on the derivatives."""
     for i in range(N):
