@@ -277,6 +277,18 @@ def test_adaptive_time_scales_follow_slow_motion_and_keep_fast_motion_s():
         assert all(a < better * f for a, f in zip(err["adaptive"], err[None])), (speed, err)
 
 
+def test_adaptive_causal_with_a_tiny_ring_equals_the_batch():
+    """Causal mode keeps no pending poses, so its ring never grows; the scouts still see HORIZON samples back."""
+    keys, p, q, valid = _awkward(False)
+    ref = posedot.estimate(keys, p, q, method="smoother", mode="causal", smoothing="adaptive", valid=valid)
+    engine = MultiSmoother(1, mode="causal", smoothing="adaptive", capacity=1)
+    _, est, codes = engine.push(np.zeros(len(keys), np.int64), keys, p, q, valid)
+    assert not codes.any() and engine._ring.shape[1] >= 5
+    for k in BODY:  # the batch normalises q first: rounding apart
+        want = getattr(ref, k)[valid]
+        np.testing.assert_allclose(getattr(est, k), want, rtol=0, atol=1e-9 * np.nanmax(np.abs(want)), equal_nan=True, err_msg=k)
+
+
 def test_a_switch_of_time_scale_leaves_every_pending_estimate_as_it_was():
     """rescale (white-box): the live ring in the new scale gives the same physical estimates, to rounding."""
     from posedot.regression import N_OUT

@@ -19,7 +19,7 @@ from .regression import N_OUT, OUT_VALID
 from .samples import sample_problem
 from .smoother_adapt import LEVEL_STEP, adapt, start_scouts
 from .smoother_back import estimate_row
-from .smoother_kernel import C_WIDTH, I_ADAPT, I_C_LEN, I_END, I_NEXT, I_OPEN, I_SEG, LEVELS, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, S_HREF, S_T, forward, start_segment
+from .smoother_kernel import C_WIDTH, HORIZON, I_ADAPT, I_C_LEN, I_END, I_NEXT, I_OPEN, I_SEG, LEVELS, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, S_HREF, S_T, forward, start_segment
 from .smoother_model import N
 from .timebase import beyond, edge_resolution, span
 from .validation import QUAT_NORM_TOLERANCE, check_quat_order, finite_number, to_wxyz
@@ -191,6 +191,8 @@ class MultiSmoother:
         self.window, self.mode, self.window_samples = cfg.lag, mode, 0  # as Estimates say them
         self._kd = np.int64 if ns else np.float64
         self._rel, self._res = edge_resolution(ns)
+        if cfg.adaptive:  # its scouts read the smoother's nominal of HORIZON samples ago, which the ring must still hold
+            capacity = max(capacity, HORIZON + 2)
         self._ring = np.zeros((slots, capacity, N_RING))
         self._rkeys = np.zeros((slots, capacity), self._kd)
         self._slot_f = np.zeros((slots, N_SLOT_F))
