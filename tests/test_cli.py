@@ -167,8 +167,8 @@ def test_bench_slow_builds_slow_trials_from_a_rest_phase(tmp_path):
     lines = [ln for ln in out.splitlines() if ln.strip().startswith("speed")]
     assert len(lines) == 5, out
     slowest = lines[0]
-    ratio = {k: float(slowest.split(f"; {k} ω ")[1].split("(")[1].split("x")[0]) for k in ("smoother", "adaptive")}
-    assert ratio["adaptive"] < 0.5 * ratio["smoother"], slowest
+    ratio = {k: float(slowest.split(f"; {k} ω ")[1].split("(")[1].split("x")[0]) for k in ("fixed", "adaptive")}
+    assert ratio["adaptive"] < 0.5 * ratio["fixed"], slowest
     proc = run("bench", "slow", "--input", DATA / "broad_07_excerpt.csv", check=False)
     assert proc.returncode == 2 and "no rest phase" in proc.stderr, proc.stderr
 

@@ -748,12 +748,12 @@ def test_a_sample_window_in_the_service(lab):
             assert np.nanmax(np.abs(got - want)) <= 1e-9 * np.nanmax(np.abs(want)), (mode, k)
 
 
-@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+@pytest.mark.parametrize("smoothing", [(0.012, 0.007), None])  # fixed, and adaptive (the default)
 def test_the_smoother_in_the_service(lab, smoothing):
     """method = "smoother": both modes equal the core's batch smoother, and a re-estimate query uses it too (adaptive:
     these 200 poses are within its settle time, so the re-estimate replays them from the segment's start)."""
     env = {"ESTIMATOR__MODES": '["causal", "centered"]', "ESTIMATOR__METHOD": "smoother", "ESTIMATOR__LAG": "0.04"}
-    service, client = lab(env if smoothing is None else {**env, "ESTIMATOR__SMOOTHING": smoothing})
+    service, client = lab(env if smoothing is None else {**env, "ESTIMATOR__SMOOTHING": json.dumps(smoothing)})
     out = Collector(client, "posedot/*/state")
     settle(client)
     t, p, q = _poses(n=200)

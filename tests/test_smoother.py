@@ -7,12 +7,13 @@ from hypothesis import strategies as st
 
 import posedot
 from posedot import quaternion as quat
-from posedot.smoother import MultiSmoother
+from posedot.smoother import DEFAULT_SMOOTHING, MultiSmoother
 from posedot.synthetic import jittered_times, truth
 
 from helpers import noisy
 
 BODY = ("v", "omega", "a", "alpha")
+FIXED = DEFAULT_SMOOTHING  # the default is adaptive, starting there
 AXIS = np.array([1.0, 2.0, 2.0]) / 3
 
 
@@ -33,7 +34,7 @@ def _worst(est, ref, rows):
     return {k: float(np.max(np.abs(getattr(est, k)[rows] - ref[k][rows])) / np.max(np.abs(ref[k][rows]))) for k in ref}
 
 
-@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+@pytest.mark.parametrize("smoothing", [FIXED, None])
 @pytest.mark.parametrize("mode", ["centered", "causal"])
 @pytest.mark.parametrize("ns", [False, True])
 def test_converges_to_the_truth_as_the_noise_goes_to_zero(mode, ns, smoothing):
@@ -66,7 +67,7 @@ def _awkward(ns: bool, seed: int = 5):
     return keys, p, q, valid
 
 
-@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+@pytest.mark.parametrize("smoothing", [FIXED, None])
 @pytest.mark.parametrize("mode", ["centered", "causal"])
 @pytest.mark.parametrize("ns", [False, True])
 def test_streaming_equals_batch(mode, ns, smoothing):
@@ -96,7 +97,7 @@ def test_the_frozen_pass_in_two_stacks_equals_the_rts_recursion():
     t = jittered_times(3000, 285.7, jitter=0.1, seed=3)
     tr = truth(t, speed=2.0)
     p, q = noisy(tr, 1e-4, 0.05, seed=4)
-    engine = MultiSmoother(1, lag=1.5)  # every pose pending: the ring holds a long frozen stretch
+    engine = MultiSmoother(1, lag=1.5, smoothing=FIXED)  # every pose pending: the ring holds a long frozen stretch
     engine.push(np.zeros(len(t), np.int64), t, p, q)
     ring, slot_f, slot_i, ctab = engine._ring, engine._slot_f, engine._slot_i, engine._ctab
     first, end = int(slot_i[0, I_NEXT]), int(slot_i[0, I_END])
@@ -116,7 +117,7 @@ def test_the_frozen_pass_in_two_stacks_equals_the_rts_recursion():
     assert checked == 250
 
 
-@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+@pytest.mark.parametrize("smoothing", [FIXED, None])
 def test_many_bodies_interleaved_equal_each_alone_and_the_ring_grows(smoothing):
     bodies = [_awkward(False, seed=s) for s in (1, 2, 3)]
     engine = MultiSmoother(3, capacity=2, smoothing=smoothing)  # far too small for the lag: it must grow, exactly
@@ -137,7 +138,7 @@ def test_many_bodies_interleaved_equal_each_alone_and_the_ring_grows(smoothing):
             np.testing.assert_allclose(getattr(mine, k), want, rtol=0, atol=1e-9 * np.nanmax(np.abs(want)), equal_nan=True)
 
 
-@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+@pytest.mark.parametrize("smoothing", [FIXED, None])
 def test_a_gap_or_a_dropout_restarts_it(smoothing):
     keys, p, q, valid = _awkward(False)
     whole = posedot.estimate(keys, p, q, method="smoother", valid=valid, smoothing=smoothing)
@@ -149,7 +150,7 @@ def test_a_gap_or_a_dropout_restarts_it(smoothing):
         assert whole.n[lo] == 1 + np.sum(keys[lo + 1:hi] <= keys[lo] + 0.06)
 
 
-@pytest.mark.parametrize("smoothing", [None, "adaptive"])
+@pytest.mark.parametrize("smoothing", [FIXED, None])
 def test_no_estimate_uses_a_pose_more_than_lag_later_and_each_comes_out_then(smoothing):
     t = jittered_times(600, 200.0, seed=8)
     tr = truth(t)
@@ -173,7 +174,7 @@ def test_no_estimate_uses_a_pose_more_than_lag_later_and_each_comes_out_then(smo
 
 @settings(max_examples=25, deadline=None)
 @given(rotvec=st.lists(st.floats(-3, 3), min_size=3, max_size=3), shift_ns=st.integers(-10**12, 10**12),
-       flips=st.integers(0, 2**31), smoothing=st.sampled_from([None, "adaptive"]))
+       flips=st.integers(0, 2**31), smoothing=st.sampled_from([FIXED, None]))
 def test_world_rotation_time_shift_and_signs_leave_the_body_frame_outputs(rotvec, shift_ns, flips, smoothing):
     t = jittered_times(400, 250.0, seed=9)
     tr = truth(t, speed=0.7)
@@ -240,7 +241,7 @@ def test_times_must_keep_increasing_across_a_dropout_and_a_flush():
 @settings(max_examples=60, deadline=None)
 @given(steps=st.lists(st.floats(1e-9, 10.0), min_size=1, max_size=80),
        values=st.lists(st.floats(-1e300, 1e300, allow_nan=False), min_size=7, max_size=7),
-       bodies=st.integers(1, 3), seed=st.integers(0, 2**31), smoothing=st.sampled_from([None, "adaptive"]))
+       bodies=st.integers(1, 3), seed=st.integers(0, 2**31), smoothing=st.sampled_from([FIXED, None]))
 def test_any_finite_input_gives_one_estimate_per_pose_and_only_finite_valid_ones(steps, values, bodies, seed, smoothing):
     """Fuzz: wild steps (1 ns to 10 s), wild positions, random rotations, interleaved bodies, dropouts."""
     rng = np.random.default_rng(seed)
@@ -271,10 +272,10 @@ def test_adaptive_time_scales_follow_slow_motion_and_keep_fast_motion_s():
         p, q = noisy(tr, 2e-4, 0.05, seed=12)
         rows = slice(400, -100)
         err = {}
-        for smoothing in (None, "adaptive"):
+        for smoothing in (FIXED, "adaptive"):
             est = posedot.estimate(t, p, q, method="smoother", smoothing=smoothing)
             err[smoothing] = [float(np.sqrt(np.mean((getattr(est, k)[rows] - tr[k][rows]) ** 2))) for k in ("omega", "a")]
-        assert all(a < better * f for a, f in zip(err["adaptive"], err[None])), (speed, err)
+        assert all(a < better * f for a, f in zip(err["adaptive"], err[FIXED])), (speed, err)
 
 
 def test_adaptive_causal_with_a_tiny_ring_equals_the_batch():
@@ -299,7 +300,7 @@ def test_a_switch_of_time_scale_leaves_every_pending_estimate_as_it_was():
     t = jittered_times(800, 285.7, jitter=0.1, seed=13)
     tr = truth(t, speed=1.5)
     p, q = noisy(tr, 2e-4, 0.1, seed=14)
-    engine = MultiSmoother(1, lag=0.1)
+    engine = MultiSmoother(1, lag=0.1, smoothing=FIXED)
     engine.push(np.zeros(len(t), np.int64), t, p, q)
     st_ = (engine._ring, engine._slot_f, engine._slot_i, engine._ctab)
 

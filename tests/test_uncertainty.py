@@ -11,8 +11,8 @@ from helpers import noisy
 
 # window: measured within 3.7 % (model bias and overlapping windows leave a few %), ±8 % is safe; the
 # smoother: measured 0.95-1.03, ±10 %; adaptive (its switches included): 0.91-1.03, ±15 %. n counts the samples of a window, or (smoother) of the segment so far.
-METHODS = {"window": ({"window": 0.1}, 20, 0.08), "smoother": ({"method": "smoother"}, 300, 0.10),
-           "adaptive": ({"method": "smoother", "smoothing": "adaptive"}, 300, 0.15)}
+METHODS = {"window": ({"window": 0.1}, 20, 0.08), "smoother": ({"method": "smoother", "smoothing": (0.012, 0.007)}, 300, 0.10),
+           "adaptive": ({"method": "smoother"}, 300, 0.15)}
 
 
 @pytest.mark.parametrize("method", list(METHODS))

@@ -113,7 +113,7 @@ def estimate(
     valid=None,
     method: str = "window",
     lag: float | None = None,
-    smoothing: tuple[float, float] | None = None,
+    smoothing: tuple[float, float] | str | None = None,
 ) -> Estimates:
     """Estimate body-frame velocities and accelerations for every pose.
 
@@ -134,8 +134,9 @@ def estimate(
     method: "window" (the paper's, above) or "smoother": a fixed-lag Kalman
        smoother (posedot.smoother) whose estimate of pose i uses the samples
        up to t_i + lag (default 0.06 s; causal mode: lag 0, the filter alone);
-       smoothing = (T_position, T_orientation), its time scales (default
-       0.012, 0.007 s). It takes no window; max_gap defaults to max(lag, 0.1 s)
+       smoothing: "adaptive" (the default, None too: time scales from 0.012,
+       0.007 s up to 11x, following the motion) or fixed (T_position,
+       T_orientation) s. It takes no window; max_gap defaults to max(lag, 0.1 s)
        and min_samples to 5 (a cubic per axis, and one more
        for the noise scale).
 

@@ -55,7 +55,9 @@ def bench_streaming(repeat: int, quick: bool) -> dict:
 
     windows = {10: 0.01, 100: 0.1, 1000: 1.0}
     cases = {f"window_{k}": run(window=w) for k, w in windows.items()}
-    for method, kw in (("window", {"window": 0.02}), ("smoother", {"method": "smoother"})):
+    from .smoother import DEFAULT_SMOOTHING
+
+    for method, kw in (("window", {"window": 0.02}), ("smoother", {"method": "smoother", "smoothing": DEFAULT_SMOOTHING})):
         for mode in ("centered", "causal"):
             cases[f"{method}_{mode}"] = run(mode=mode, **kw)
     times = {k: [] for k in cases}
@@ -122,6 +124,7 @@ def bench_smoother(repeat: int, quick: bool) -> dict:
     """µs per pose of method="smoother" beside the window method's, interleaved: batch, the compiled streaming path
     (the service's: 1000 poses a push), and StreamingEstimator.push pose by pose."""
     from .multistream import MultiStreamingEstimator
+    from .smoother import DEFAULT_SMOOTHING as FIXED
     from .smoother import MultiSmoother
 
     n = 100_000 if quick else 1_000_000
@@ -148,15 +151,15 @@ def bench_smoother(repeat: int, quick: bool) -> dict:
 
     cases = {
         "batch_window": lambda: estimate(t, p, q, window=0.02),
-        "batch_smoother": lambda: estimate(t, p, q, method="smoother"),
-        "batch_smoother_adaptive": lambda: estimate(t, p, q, method="smoother", smoothing="adaptive"),
+        "batch_smoother": lambda: estimate(t, p, q, method="smoother", smoothing=FIXED),
+        "batch_smoother_adaptive": lambda: estimate(t, p, q, method="smoother"),
         "compiled_window": compiled(lambda: MultiStreamingEstimator(1, window=0.02)),
-        "compiled_smoother": compiled(lambda: MultiSmoother(1)),
-        "compiled_smoother_causal": compiled(lambda: MultiSmoother(1, mode="causal")),
-        "compiled_smoother_lag_0.5": compiled(lambda: MultiSmoother(1, lag=0.5)),  # 143 samples in the lag: O(1) a pose
-        "compiled_smoother_adaptive": compiled(lambda: MultiSmoother(1, smoothing="adaptive")),
+        "compiled_smoother": compiled(lambda: MultiSmoother(1, smoothing=FIXED)),
+        "compiled_smoother_causal": compiled(lambda: MultiSmoother(1, mode="causal", smoothing=FIXED)),
+        "compiled_smoother_lag_0.5": compiled(lambda: MultiSmoother(1, lag=0.5, smoothing=FIXED)),  # 143 samples in the lag
+        "compiled_smoother_adaptive": compiled(lambda: MultiSmoother(1)),
         "push_window": one_by_one(window=0.02),
-        "push_smoother": one_by_one(method="smoother"),
+        "push_smoother": one_by_one(method="smoother", smoothing=FIXED),
     }
     m = _median_times(cases, repeat)
     per = {k: v / (20_000 if k.startswith("push") else n) * 1e6 for k, v in m.items()}
@@ -234,7 +237,7 @@ def main(args) -> int:
     print(f"  max/min: {s['max_over_min']:.3f}")
     u = s["us_per_push"]
     print(f"  window 0.02 s: centred {u['window_centered']:.2f}, causal {u['window_causal']:.2f} us; "
-          f"smoother (lag 0.06 s): centred {u['smoother_centered']:.2f}, causal {u['smoother_causal']:.2f} us")
+          f"smoother (lag 0.06 s, fixed time scales): centred {u['smoother_centered']:.2f}, causal {u['smoother_causal']:.2f} us")
     b = result["batch"]
     print(f"batch, {b['poses']} poses at {b['rate_hz']:g} Hz, s (median of {repeat}); posedot: non-uniform t, the full "
           f"estimate with sigma; savgol_filter: uniform grid, d1 + d2 of 7 channels; ratio = savgol / posedot:")
@@ -244,7 +247,8 @@ def main(args) -> int:
               f"{r['ratio_savgol_over_posedot']:.2f} on {b['threads']}")
     sm = result["smoother"]
     u = sm["us_per_pose"]
-    print(f"smoother (default lag 0.06 s) beside the window (0.02 s), us per pose, {sm['poses']} poses at {sm['rate_hz']:g} Hz:")
+    print(f"smoother (default lag 0.06 s; fixed time scales 0.012, 0.007 s, and adaptive, the default) beside the window "
+          f"(0.02 s), us per pose, {sm['poses']} poses at {sm['rate_hz']:g} Hz:")
     print(f"  batch: smoother {u['batch_smoother']:.3f} (adaptive {u['batch_smoother_adaptive']:.3f}), window "
           f"{u['batch_window']:.3f} (window on {numba.get_num_threads()} threads)")
     print(f"  compiled streaming, 1000 poses a push: smoother {u['compiled_smoother']:.3f} (causal {u['compiled_smoother_causal']:.3f}), "

@@ -14,6 +14,7 @@ import numpy as np
 
 from . import quaternion as quat
 from .batch import estimate
+from .smoother import DEFAULT_SMOOTHING
 from .synthetic import truth
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -62,8 +63,8 @@ def run(path) -> list[dict]:
     for speed in SPEEDS:
         p, q, ref = slow_trial(t, p_noise, q_noise, speed)
         runs = {f"window {w:g}": estimate(t, p, q, window=w) for w in WINDOWS}
-        runs["smoother"] = estimate(t, p, q, method="smoother")
-        runs["adaptive"] = estimate(t, p, q, method="smoother", smoothing="adaptive")
+        runs["fixed"] = estimate(t, p, q, method="smoother", smoothing=DEFAULT_SMOOTHING)  # the smoother at 0.012, 0.007 s
+        runs["adaptive"] = estimate(t, p, q, method="smoother")
         err = {k: (_rms(e, ref, "omega", t), _rms(e, ref, "a_world", t)) for k, e in runs.items()}
         rows.append({"speed": speed, "omega_rms": float(np.sqrt(np.mean(ref["omega"] ** 2))), "errors": err})
     return rows
@@ -87,7 +88,7 @@ def main(args) -> int:
             best_a = min(windows, key=lambda k: windows[k][1])
             line = f"  speed {r['speed']:>4g} (|ω| RMS {r['omega_rms']:.2f}): best window ω {windows[best_w][0]:.4f} ({best_w[7:]} s), " \
                    f"a {windows[best_a][1]:.3f} ({best_a[7:]} s)"
-            for k in ("smoother", "adaptive"):
+            for k in ("fixed", "adaptive"):  # the smoother at fixed time scales, and adaptive (its default)
                 w, a = err[k]
                 line += f"; {k} ω {w:.4f} ({w / windows[best_w][0]:.2f}x), a {a:.3f} ({a / windows[best_a][1]:.2f}x)"
             print(line)

@@ -105,8 +105,8 @@ def _add_method_args(p, several: bool = False) -> None:
                        help="the paper's sliding window (default) or the fixed-lag smoother")
     p.add_argument("--lag", type=_non_negative, metavar="S", help="smoother: seconds of poses after each one that it uses (default 0.06)")
     p.add_argument("--smoothing", type=_smoothing, metavar="TP,TO|adaptive",
-                   help="smoother: the time scales of position and orientation, s (default 0.012,0.007), or adaptive: "
-                        "from those up to 11x, following the motion")
+                   help="smoother: adaptive (default: time scales from 0.012,0.007 s up to 11x, following the motion), "
+                        "or fixed time scales of position and orientation, s")
 
 
 def _methods(text: str) -> list[str]:

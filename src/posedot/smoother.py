@@ -26,7 +26,7 @@ from .validation import QUAT_NORM_TOLERANCE, check_quat_order, finite_number, to
 
 METHODS = ("window", "smoother")
 DEFAULT_LAG = 0.06
-DEFAULT_SMOOTHING = (0.012, 0.007)  # s: position, orientation
+DEFAULT_SMOOTHING = (0.012, 0.007)  # s: position, orientation; fixed, or where the adaptive ones start
 TAU = 1.0  # s: the noise scale's memory
 MIN_SAMPLES = N + 1  # a cubic per axis, and one innovation more for the noise scale
 
@@ -38,19 +38,20 @@ class Smoothing:
     orientation: float
     max_gap: float
     min_samples: int
-    adaptive: bool = False  # the time scales follow the motion from (position, orientation) up (smoother_adapt)
+    adaptive: bool = True  # the time scales follow the motion from (position, orientation) up (smoother_adapt)
 
     @classmethod
     def of(cls, lag=None, smoothing=None, max_gap=None, min_samples=None, mode="centered") -> "Smoothing":
-        """Validated settings: lag (s, ≥ 0; causal mode is lag 0, the filter alone), smoothing (T_position,
-        T_orientation) s, or "adaptive": from DEFAULT_SMOOTHING up to ADAPTIVE_RANGE times it, as the motion asks."""
+        """Validated settings: lag (s, ≥ 0; causal mode is lag 0, the filter alone), smoothing: "adaptive" (None, the
+        default: from DEFAULT_SMOOTHING up to ADAPTIVE_RANGE times it, as the motion asks) or fixed time scales
+        (T_position, T_orientation) s."""
         if mode not in ("centered", "causal"):
             raise ValueError(f"mode must be 'centered' or 'causal', not {mode!r}")
         min_samples = MIN_SAMPLES if min_samples is None else min_samples
         lag = DEFAULT_LAG if lag is None else lag
         if not finite_number(lag) or lag < 0:
             raise ValueError(f"lag must be a number of seconds >= 0, not {lag!r}")
-        adaptive = isinstance(smoothing, str) and smoothing == "adaptive"
+        adaptive = smoothing is None or (isinstance(smoothing, str) and smoothing == "adaptive")
         smoothing = DEFAULT_SMOOTHING if smoothing is None or adaptive else smoothing
         if isinstance(smoothing, str):
             raise ValueError(f"smoothing must be two time scales (position, orientation) in seconds or 'adaptive', not {smoothing!r}")

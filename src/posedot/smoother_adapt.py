@@ -11,7 +11,7 @@ BROAD's mocap is 120 Hz interpolated to 285.7 Hz, and a one-step prediction
 rewards following the interpolated noise. A switch rescales the smoother's
 live ring to the new scale (the chains' states are x⁽ⁱ⁾Tⁱ, so its pending
 estimates do not move) and loads the new level's steady covariance and gains
-(tabled once per step size), so nothing reconverges. The choices depend on
+(tabled once per segment and step size), so nothing reconverges. The choices depend on
 the segment's history: a replay from its start makes the same ones, a replay
 from later may switch at other samples.
 """
@@ -81,8 +81,10 @@ DECIDE = 0.25  # s: the level is chosen this often (a switch costs the lag's wor
 
 @njit(cache=True)
 def start_scouts(b, slot_f):
-    """The segment's first pose: every scout at it, at rest, with no errors yet (the steady tables are kept)."""
+    """The segment's first pose: every scout at it, at rest, with no errors yet; the steady tables are made anew
+    for the segment's own step (~1 ms), so that it is estimated as if it were alone."""
     slot_f[b, S_SC:S_SC + LEVELS * SC_W] = 0.0
+    slot_f[b, S_LVH] = 0.0
 
 
 @njit(cache=True)

@@ -74,7 +74,7 @@ class StreamingEstimator:
         min_samples: int | None = None,
         method: str = "window",
         lag: float | None = None,
-        smoothing: tuple[float, float] | None = None,
+        smoothing: tuple[float, float] | str | None = None,
     ):
         check_quat_order(quat_order)
         check_method(method, window, window_samples, lag, smoothing)
