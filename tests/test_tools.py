@@ -121,6 +121,20 @@ def test_watch_shows_a_row_per_body(live):
     assert "latency ms" in last[1] and "rejected" in last[1] and "age s" in last[1]
 
 
+def test_watch_shows_the_last_state_of_a_body_that_stopped(live):
+    """No live state comes for a body whose stream ended before watch began: its row shows the newest retained one."""
+    service, client, ep = live
+    gen = subprocess.run([sys.executable, "-m", "posedot", "simulate", "--bodies", "1", "--rate", "100", "--duration", "1",
+                          "--connect", ep], timeout=120)
+    assert gen.returncode == 0
+    wait_for(lambda: service.status()["bodies"].get("body000", {}).get("received", 0) >= 90, timeout=30, what="the stream in")
+    proc = cli("watch", "--count", "1", "--connect", ep)
+    assert proc.returncode == 0, proc.stderr
+    row = next(ln for ln in proc.stdout.splitlines() if ln.startswith("body000"))
+    speed, spin = (float(v) for v in row.split()[4:6])
+    assert speed > 0 and spin > 0, row
+
+
 def test_watch_shows_every_instance():
     ports = [free_port(), free_port()]
     servers, services = [], []

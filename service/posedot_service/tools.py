@@ -11,7 +11,7 @@ import time
 import numpy as np
 import zenoh
 
-from posedot.client import Client
+from posedot.client import Client, ClientError
 from posedot.recordings import output_columns, read_poses
 from posedot.timebase import seconds
 
@@ -186,11 +186,19 @@ class _Keys:
 
 def _first_states(client: Client, latest: dict, wait: float = 1.0) -> None:
     """Waits up to wait seconds for a state of every body the instances report, so that the first screen shows them:
-    a new subscriber gets its first states after the service's next pass over its matching (0.1 s) and a round trip."""
+    a new subscriber gets its first states after the service's next pass over its matching (0.1 s) and a round trip.
+    A body still without one (its stream stopped before watch began) gets its newest retained state, by a query."""
     known = {b for st in client.status() for b in st.get("bodies", {})}
     end = time.monotonic() + wait
     while known - latest.keys() and time.monotonic() < end:
         time.sleep(0.02)
+    for body in sorted(known - latest.keys()):
+        try:
+            state = client.latest(body)
+        except (ClientError, ValueError):  # gone, or a name no query can carry: its row shows what @status says
+            continue
+        if state is not None:
+            latest.setdefault(body, state.message)
 
 
 def watch(source, prefix: str = "posedot", interval: float = 0.25, count: int | None = None, out=sys.stdout, keys=None) -> None:
