@@ -11,7 +11,7 @@ BROAD's mocap is 120 Hz interpolated to 285.7 Hz, and a one-step prediction
 rewards following the interpolated noise. A switch rescales the smoother's
 live ring to the new scale (the chains' states are x⁽ⁱ⁾Tⁱ, so its pending
 estimates do not move) and loads the new level's steady covariance and gains
-(tabled once per segment and step size), so nothing reconverges. The choices depend on
+(tabled per segment and step size, at most once in REBUILD poses), so nothing reconverges. The choices depend on
 the segment's history: a replay from its start makes the same ones, a replay
 from later may switch at other samples.
 """
@@ -57,6 +57,7 @@ from .smoother_kernel import (
     S_H,
     S_K,
     S_LV,
+    S_LVAGE,
     S_LVH,
     S_PF,
     S_S,
@@ -75,16 +76,19 @@ CRIT_TAU = 0.25  # s: the prediction errors' memory
 MARGIN = 1.1  # a level's mean error is weighed by MARGIN^i: longer scales must predict clearly better
 WARM = 4 * HORIZON  # samples of a segment before its scouts' errors count
 TABLE_REL = 1e-6  # the steady tables are remade when the reference step moves this much (smoother_kernel.STEADY_REL)
-STEADY_ITERATIONS = 100_000
+STEADY_ITERATIONS = 2000  # ample to 1e-6 up to ~5 kHz; past it (1 ns steps) the tables stay approximate
+REBUILD = 64  # poses: the tables are remade at most this often (a new step, a new segment), whatever the input
 DECIDE = 0.25  # s: the level is chosen this often (a switch costs the lag's worth of full backward passes)
 
 
 @njit(cache=True)
 def start_scouts(b, slot_f):
-    """The segment's first pose: every scout at it, at rest, with no errors yet; the steady tables are made anew
-    for the segment's own step (~1 ms), so that it is estimated as if it were alone."""
+    """The segment's first pose: every scout at it, at rest, with no errors yet. The steady tables are made anew
+    for its own step, so that it is estimated as if it were alone, unless the last were made under REBUILD poses
+    ago (a stream of tiny segments then reuses them: a bound on their cost, ~1 ms each)."""
     slot_f[b, S_SC:S_SC + LEVELS * SC_W] = 0.0
-    slot_f[b, S_LVH] = 0.0
+    if slot_f[b, S_LVAGE] >= REBUILD:
+        slot_f[b, S_LVH] = 0.0
 
 
 @njit(cache=True)
@@ -123,7 +127,8 @@ def _steady_tables(b, h, tp, to, slot_f, work):
 
 @njit(cache=True)
 def _load_level(b, level, h, slot_f, slot_i):
-    """The smoother's covariances and frozen gains at the level's steady state."""
+    """The smoother's covariances and gains at the level's steady state, frozen if the tables are of this step
+    (else the covariance steps on from there and freezes when it settles, as after a segment's start)."""
     for chain in range(2):
         o = S_LV + LV_W * (2 * level + chain)
         for i in range(NN):
@@ -134,7 +139,8 @@ def _load_level(b, level, h, slot_f, slot_i):
             slot_f[b, S_K + N * chain + i] = slot_f[b, o + LV_K + i]
         slot_f[b, S_S + chain] = slot_f[b, o + LV_S]
     slot_f[b, S_H] = h
-    slot_i[b, I_FROZEN], slot_i[b, I_STEADY], slot_i[b, I_C_LEN] = 1, 0, 0
+    slot_i[b, I_FROZEN] = 1 if abs(slot_f[b, S_LVH] - h) <= TABLE_REL * h else 0
+    slot_i[b, I_STEADY], slot_i[b, I_C_LEN] = 0, 0
     slot_i[b, I_SUM_EPOCH] = -1
     slot_i[b, I_EPOCH] += 1
 
@@ -174,8 +180,11 @@ def _scout_step(b, i, n, h, h_ref, to, slot_f, z_rel, move, ahead):
 def adapt(b, j, q, h, h_ref, ring, slot_f, slot_i, tp, to, work):
     """After the smoother's step for sample j (I_END is j + 1): step the scouts, and move the smoother to the level
     they favour. h_ref: the steps' reference (the scouts' gains are approximate within a few % of it)."""
-    if abs(h_ref - slot_f[b, S_LVH]) > TABLE_REL * h_ref:
+    slot_f[b, S_LVAGE] += 1.0
+    stale = abs(h_ref - slot_f[b, S_LVH]) > TABLE_REL * h_ref
+    if slot_f[b, S_LVH] == 0.0 or (stale and slot_f[b, S_LVAGE] >= REBUILD):
         _steady_tables(b, h_ref, tp, to, slot_f, work)
+        slot_f[b, S_LVAGE] = 0.0
     n = j - slot_i[b, I_SEG]
     cap = ring.shape[1]
     z_rel, move, ahead = work[8][0], work[8][1], work[8][2]

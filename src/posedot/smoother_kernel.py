@@ -49,10 +49,11 @@ PF, QF, OF, NU, DP, DO, GP, KG, CF, HH, LAM, SF, RAW, N_RING = _blocks(
 LEVELS = 8  # adaptive: time scales base · LEVEL_STEP^i, i < LEVELS
 HORIZON = 3  # adaptive: samples ahead a scout predicts (past the 120 Hz knots of interpolated mocap)
 SC_X, SC_D, SC_CRIT, SC_PRED, SC_W = _blocks(3 * (N - 1), 3, 1, 3 * HORIZON)
-# adaptive: each level's steady state per chain (P_f, C_f, G, K, S), for the step S_LVH
+# adaptive: each level's steady state per chain (P_f, C_f, G, K, S), for the step S_LVH, made S_LVAGE poses ago
 LV_PF, LV_CF, LV_G, LV_K, LV_S, LV_W = _blocks(NN, NN, NN, N, 1)
-S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S, S_HREF, S_HMEAN, S_B, S_T, S_SC, S_LV, S_LVH, N_SLOT_F = _blocks(
-    2 * NN, 2 * NN, 4, 2 * N, 1, 2 * NN, 2 * NN, 2 * N, 2, 1, 1, 6 * N, 2, LEVELS * SC_W, 2 * LEVELS * LV_W, 1)
+S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S, S_HREF, S_HMEAN, S_B, S_T, S_SC, S_LV, S_LVH, S_LVAGE, \
+    N_SLOT_F = _blocks(2 * NN, 2 * NN, 4, 2 * N, 1, 2 * NN, 2 * NN, 2 * N, 2, 1, 1, 6 * N, 2, LEVELS * SC_W,
+                       2 * LEVELS * LV_W, 1, 1)
 # per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
 # the freeze's epoch (σ tabled under it), the segment open; the frozen pass's split sample, the first sample with
 # a suffix sum, the newest sample in the newer sum, and the epoch they were made under; adaptive: the levels
