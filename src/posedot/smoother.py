@@ -52,7 +52,7 @@ class Smoothing:
         if not finite_number(lag) or lag < 0:
             raise ValueError(f"lag must be a number of seconds >= 0, not {lag!r}")
         adaptive = smoothing is None or (isinstance(smoothing, str) and smoothing == "adaptive")
-        smoothing = DEFAULT_SMOOTHING if smoothing is None or adaptive else smoothing
+        smoothing = DEFAULT_SMOOTHING if adaptive else smoothing
         if isinstance(smoothing, str):
             raise ValueError(f"smoothing must be two time scales (position, orientation) in seconds or 'adaptive', not {smoothing!r}")
         try:

@@ -6,7 +6,7 @@ import threading
 
 from posedot.client import State
 
-from .topics import IMU_SCHEMA, TF_TOPIC, VECTOR_SCHEMA, WORLD, log_time_ns, topic, transform, vector_messages
+from .topics import IMU_SCHEMA, TF_TOPIC, VECTOR_SCHEMA, WORLD, log_time_ns, stamp, topic, transform, vector_messages
 
 try:
     import foxglove
@@ -61,7 +61,7 @@ class FoxgloveSink:
             pose = transform(state)
             if pose is not None and other is None:  # one transform per pose, whatever the modes
                 (x, y, z), (qx, qy, qz, qw) = pose
-                self._tf.log(FrameTransform(timestamp=Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000), parent_frame_id=WORLD,
+                self._tf.log(FrameTransform(timestamp=Timestamp(**stamp(ns)), parent_frame_id=WORLD,
                                             child_frame_id=state.body, translation=Vector3(x=x, y=y, z=z),
                                             rotation=Quaternion(x=qx, y=qy, z=qz, w=qw)), log_time=ns)
             self.logged += 1
