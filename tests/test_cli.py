@@ -171,6 +171,10 @@ def test_bench_slow_builds_slow_trials_from_a_rest_phase(tmp_path):
     assert ratio["adaptive"] < 0.5 * ratio["fixed"], slowest
     proc = run("bench", "slow", "--input", DATA / "broad_07_excerpt.csv", check=False)
     assert proc.returncode == 2 and "no rest phase" in proc.stderr, proc.stderr
+    short = tmp_path / "short.csv"
+    short.write_text("".join(src.read_text().splitlines(keepends=True)[:300]))  # 1 s of rest: no figure, a refusal
+    proc = run("bench", "slow", "--input", short, check=False)
+    assert proc.returncode == 2 and "longest rest phase" in proc.stderr and "under the 5 s" in proc.stderr, proc.stderr
 
 
 def test_window_samples_on_the_command_line(tmp_path):

@@ -21,6 +21,7 @@ SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0)
 WINDOWS = (0.02, 0.03, 0.05, 0.1, 0.2, 0.3)
 KNOTS_HZ = 120.0  # BROAD's cameras
 EDGE = 0.3  # s left out at each end
+MIN_REST = 5.0  # s: a rest phase shorter than this leaves too few poses for the 0.3 s windows and the edges
 
 
 def rest_noise(path):
@@ -36,6 +37,9 @@ def rest_noise(path):
     i = int(np.argmax(ends - starts))
     sl = slice(starts[i], ends[i])
     t = np.asarray(tab.t, float)[sl]
+    if t[-1] - t[0] < MIN_REST:
+        raise ValueError(f"{path}: its longest rest phase (moving == 0 with a pose) is {t[-1] - t[0]:.2f} s, "
+                         f"under the {MIN_REST:g} s the slow trials need")
     p, q = tab.p[sl], quat.make_continuous(tab.q[sl])
     mean_q = q.mean(axis=0) / np.linalg.norm(q.mean(axis=0))
     return t - t[0], p - p.mean(axis=0), quat.multiply(q, np.broadcast_to(quat.conjugate(mean_q), q.shape))
