@@ -314,7 +314,7 @@ def test_a_switch_of_time_scale_leaves_every_pending_estimate_as_it_was():
 
     engine._slot_i[0, I_FROZEN] = engine._slot_i[0, I_STEADY] = 0  # both by the full pass (the frozen one tables σ)
     before = pending_rows()
-    rescale(0, 2.0 ** 1.5, engine._ring, engine._slot_f, engine._slot_i)
+    rescale(0, 2.0 ** 1.5, engine._ring, engine._slot_f, engine._slot_i, engine._work)
     engine._slot_f[0, S_T:S_T + 2] *= 2.0 ** 1.5
     after = pending_rows()
     assert len(before) > 20

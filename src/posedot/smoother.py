@@ -13,8 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from .compiled import copy, hot
 from .regression import N_OUT, OUT_VALID
 from .samples import sample_problem
 from .smoother_adapt import LEVEL_STEP, adapt, start_scouts
@@ -102,19 +102,19 @@ def default_max_gap(lag: float) -> float:
     return max(float(lag), 0.1)
 
 
-@njit(cache=True)
+@hot
 def _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key, o_n, o_rows, o):
     """Estimate the slot's next pending pose from every sample it has (up to its lag), into output row o."""
     cap = ring.shape[1]
     k, m = slot_i[b, I_NEXT], slot_i[b, I_END] - 1
     o_n[o] = estimate_row(b, k, m, ring, slot_f, slot_i, ctab, slot_f[b, S_T], slot_f[b, S_T + 1], min_n, work, o_rows[o])
     o_slot[o], o_key[o] = b, rkeys[b, k % cap]
-    o_rows[o, N_OUT:] = ring[b, k % cap, RAW:RAW + 7]
+    copy(o_rows[o, N_OUT:], ring[b, k % cap, RAW:RAW + 7])
     slot_i[b, I_NEXT] = k + 1
     return o + 1
 
 
-@njit(cache=True)
+@hot
 def _close(b, ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key, o_n, o_rows, o):
     """The segment ends: every pending estimate, from the samples it has."""
     while slot_i[b, I_NEXT] < slot_i[b, I_END]:
@@ -123,7 +123,7 @@ def _close(b, ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key, o_n
     return o
 
 
-@njit(cache=True)
+@hot
 def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, last_key, has_last,
           unit, lag, gap, rel, res, tp, to, tau, min_n, tol, flush_all, codes, o_slot, o_key, o_n, o_rows, o, work):
     """Samples first.. in order, estimates into the outputs from row o on; returns (the next output row, the first
@@ -152,7 +152,7 @@ def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, la
         j = slot_i[b, I_END]
         h = (key - rkeys[b, (j - 1) % cap]) * unit
         if not slot_i[b, I_OPEN]:
-            start_segment(b, j, p[s], q[s], ring, slot_f, slot_i, cap, tp, to)
+            start_segment(b, j, p[s], q[s], ring, slot_f, slot_i, cap, tp, to, work)
             if slot_i[b, I_ADAPT]:
                 start_scouts(b, slot_f)
             slot_i[b, I_OPEN] = 1
@@ -161,13 +161,14 @@ def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, la
             o_slot[o], o_key[o], o_n[o] = b, key, 0
             o_rows[o, :OUT_VALID] = np.nan
             o_rows[o, OUT_VALID] = 0.0
-            o_rows[o, N_OUT:N_OUT + 3], o_rows[o, N_OUT + 3:N_OUT + 7] = p[s], q[s]
+            copy(o_rows[o, N_OUT:N_OUT + 3], p[s])
+            copy(o_rows[o, N_OUT + 3:N_OUT + 7], q[s])
             o += 1
             continue
         r = j % cap
         rkeys[b, r] = key
-        ring[b, r, RAW:RAW + 3] = p[s]
-        ring[b, r, RAW + 3:RAW + 7] = q[s]
+        copy(ring[b, r, RAW:RAW + 3], p[s])
+        copy(ring[b, r, RAW + 3:RAW + 7], q[s])
         slot_i[b, I_END] = j + 1
         if slot_i[b, I_ADAPT] and j > slot_i[b, I_SEG]:
             adapt(b, j, q[s], h, slot_f[b, S_HREF] if slot_f[b, S_HREF] > 0 else h, ring, slot_f, slot_i, tp, to, work)

@@ -21,8 +21,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from .compiled import hot
 from .smoother_kernel import (
     CF,
     DO,
@@ -81,7 +81,7 @@ REBUILD = 64  # poses: the tables are remade at most this often (a new step, a n
 DECIDE = 0.25  # s: the level is chosen this often (a switch costs the lag's worth of full backward passes)
 
 
-@njit(cache=True)
+@hot
 def start_scouts(b, slot_f):
     """The segment's first pose: every scout at it, at rest, with no errors yet. The steady tables are made anew
     for its own step, so that it is estimated as if it were alone, unless the last were made under REBUILD poses
@@ -91,7 +91,7 @@ def start_scouts(b, slot_f):
         slot_f[b, S_LVH] = 0.0
 
 
-@njit(cache=True)
+@hot
 def _steady_tables(b, h, tp, to, slot_f, work):
     """Every level's steady state for steps of h, both chains: the covariance recursion of
     smoother_kernel._covariances run until it would freeze, so that a switch starts frozen."""
@@ -125,7 +125,7 @@ def _steady_tables(b, h, tp, to, slot_f, work):
     slot_f[b, S_LVH] = h
 
 
-@njit(cache=True)
+@hot
 def _load_level(b, level, h, slot_f, slot_i):
     """The smoother's covariances and gains at the level's steady state, frozen if the tables are of this step
     (else the covariance steps on from there and freezes when it settles, as after a segment's start)."""
@@ -145,7 +145,7 @@ def _load_level(b, level, h, slot_f, slot_i):
     slot_i[b, I_EPOCH] += 1
 
 
-@njit(cache=True)
+@hot
 def _scout_step(b, i, n, h, h_ref, to, slot_f, z_rel, move, ahead):
     """Scout i's filter step (its gains: the level's steady orientation gains), to first order about the
     smoother's own nominal orientation q̂: the scout's is q̂ turned by a small offset δ (both follow the same
@@ -176,7 +176,7 @@ def _scout_step(b, i, n, h, h_ref, to, slot_f, z_rel, move, ahead):
     return err
 
 
-@njit(cache=True)
+@hot
 def adapt(b, j, q, h, h_ref, ring, slot_f, slot_i, tp, to, work):
     """After the smoother's step for sample j (I_END is j + 1): step the scouts, and move the smoother to the level
     they favour. h_ref: the steps' reference (the scouts' gains are approximate within a few % of it)."""
@@ -205,19 +205,19 @@ def adapt(b, j, q, h, h_ref, ring, slot_f, slot_i, tp, to, work):
     level = slot_i[b, I_LEVEL]
     every = max(1, int(round(DECIDE / h_ref)))
     if n >= 2 * WARM and best != level and n % every == 0:
-        rescale(b, LEVEL_STEP ** (best - level), ring, slot_f, slot_i)
+        rescale(b, LEVEL_STEP ** (best - level), ring, slot_f, slot_i, work)
         _load_level(b, best, slot_f[b, S_H], slot_f, slot_i)
         slot_i[b, I_LEVEL] = best
         slot_i[b, I_SWITCHES] += 1
         slot_f[b, S_T], slot_f[b, S_T + 1] = tp * LEVEL_STEP**best, to * LEVEL_STEP**best
 
 
-@njit(cache=True)
-def rescale(b, rho, ring, slot_f, slot_i):
+@hot
+def rescale(b, rho, ring, slot_f, slot_i, work):
     """Both chains to time scales rho times longer: state i (x⁽ⁱ⁾Tⁱ) by rhoⁱ, over the live ring rows (their
     gains, corrections and covariances too, so the backward pass runs in one scale)."""
     cap = ring.shape[1]
-    pw = np.empty(2 * N)
+    pw = work[12].reshape(NN)  # rho^i, i < 2N
     pw[0] = 1.0
     for i in range(1, 2 * N):
         pw[i] = pw[i - 1] * rho

@@ -14,8 +14,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from .compiled import copy, hot
 from .regression import OUT_VALID
 from .smoother_kernel import (
     C_C,
@@ -51,7 +51,7 @@ from .smoother_kernel import (
 from .smoother_model import N, quat_exp_right, transition
 
 
-@njit(cache=True)
+@hot
 def _back_full(b, k, m, ring, work):
     cap = ring.shape[1]
     w = work[12]
@@ -72,7 +72,7 @@ def _back_full(b, k, m, ring, work):
                     e[i, a] = acc
 
 
-@njit(cache=True)
+@hot
 def _extend_tables(b, upto, slot_f, slot_i, ctab):
     """ctab rows up to upto: c_i = G^i K and G^i of the frozen gains, both chains."""
     for i in range(slot_i[b, I_C_LEN] + 1, upto + 1):
@@ -94,7 +94,7 @@ def _extend_tables(b, upto, slot_f, slot_i, ctab):
         slot_i[b, I_C_LEN] = i
 
 
-@njit(cache=True)
+@hot
 def _split(b, k, m, ring, slot_f, slot_i, ctab):
     """Suffix sums S_j = Σ_{i=j..m} G^(i-j+1) K ν_i for j = m down to k + 1, by S_j = c_1 ν_j + G S_{j+1}
     (stored at row j); the newer sum starts empty after m."""
@@ -117,7 +117,7 @@ def _split(b, k, m, ring, slot_f, slot_i, ctab):
     slot_i[b, I_SUM_EPOCH] = slot_i[b, I_EPOCH]
 
 
-@njit(cache=True)
+@hot
 def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
     """e_k = Σᵢ cᵢ ν_{k+i} (i = 1..m-k) in O(1) a pose, amortised: as a queue of two stacks, the older samples
     k+1..s as suffix sums S_{k+1} (made by _split, O(m - k) once every m - k poses) and the newer ones s+1..m
@@ -153,7 +153,7 @@ def _back_frozen(b, k, m, ring, slot_f, slot_i, ctab, work):
                 e[r, a] = acc
 
 
-@njit(cache=True)
+@hot
 def _variances(b, k, m, ring, slot_f, slot_i, ctab, tp, to, work):
     """diag of the smoothed estimate's error covariance from the measurement noise alone, both chains, into
     slot_f[S_VAR:S_VAR+2N]; with frozen gains, once per number of samples ahead (tabled in ctab[:, L, 2N:4N],
@@ -163,7 +163,7 @@ def _variances(b, k, m, ring, slot_f, slot_i, ctab, tp, to, work):
     U_{j-1} = G (U_j A_j - K_j F_j[0]), V_{j-1} = G (V_j + y yᵀ) Gᵀ, y = (I + U_j) K_j, A_j = F_j - K_j F_j[0]."""
     frozen = slot_i[b, I_STEADY] >= m - k + 1
     if frozen and ctab[b, m - k, C_EPOCH] == slot_i[b, I_EPOCH]:
-        slot_f[b, S_VAR:S_VAR + 2 * N] = ctab[b, m - k, C_VAR:C_VAR + 2 * N]
+        copy(slot_f[b, S_VAR:S_VAR + 2 * N], ctab[b, m - k, C_VAR:C_VAR + 2 * N])
         return
     cap = ring.shape[1]
     u, v, a, w, tmp, f, y = work[2], work[3], work[4], work[5], work[12], work[13], work[14][0]
@@ -205,11 +205,11 @@ def _variances(b, k, m, ring, slot_f, slot_i, ctab, tp, to, work):
                     acc += ((i == c) + u[i, c]) * ring[b, k % cap, base + N * c + d] * ((i == d) + u[i, d])
             slot_f[b, S_VAR + N * chain + i] = acc
     if frozen:
-        ctab[b, m - k, C_VAR:C_VAR + 2 * N] = slot_f[b, S_VAR:S_VAR + 2 * N]
+        copy(ctab[b, m - k, C_VAR:C_VAR + 2 * N], slot_f[b, S_VAR:S_VAR + 2 * N])
         ctab[b, m - k, C_EPOCH] = slot_i[b, I_EPOCH]
 
 
-@njit(cache=True)
+@hot
 def _g_times(b, rg, g, x, out, ring):
     """out = G x, G the gain stored at ring row rg, column g."""
     for i in range(N):
@@ -220,7 +220,7 @@ def _g_times(b, rg, g, x, out, ring):
             out[i, c] = acc
 
 
-@njit(cache=True)
+@hot
 def estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, row):
     """Pose k's estimate from the samples up to m into row (OUTPUTS, then valid); returns n, the samples used."""
     cap = ring.shape[1]
@@ -257,7 +257,7 @@ def estimate_row(b, k, m, ring, slot_f, slot_i, ctab, tp, to, min_n, work, row):
     return n
 
 
-@njit(cache=True)
+@hot
 def _body_frame(row, rot, lam_p, lam_o, var, tp, to):
     """v = Rᵀ v_world, a = Rᵀ a_world - ω × v, and every σ: first order, the components independent."""
     var_vw, var_aw = lam_p * var[1] / tp**2, lam_p * var[2] / tp**4

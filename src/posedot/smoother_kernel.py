@@ -22,8 +22,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from .compiled import copy, hot
 from .smoother_model import N, noise_step, predict_cov, quat_exp_right, quat_log_between, smoother_gain, start_cov, transition, update_cov
 
 
@@ -73,8 +73,8 @@ BAND = 0.25  # steps within this of the reference step share its gains: jitter u
 MEAN_STEPS = 64
 
 
-@njit(cache=True)
-def start_segment(b, j, p, q, ring, slot_f, slot_i, cap, tp, to):
+@hot
+def start_segment(b, j, p, q, ring, slot_f, slot_i, cap, tp, to, work):
     """Sample j opens a segment at the time scales (tp, to): the state is the pose itself, its derivatives unknown."""
     r = j % cap
     slot_f[b, S_T], slot_f[b, S_T + 1] = tp, to
@@ -85,7 +85,7 @@ def start_segment(b, j, p, q, ring, slot_f, slot_i, cap, tp, to):
     nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     for i in range(4):
         ring[b, r, QF + i] = q[i] / nq
-    pf = np.empty((N, N))
+    pf = work[2]
     start_cov(pf)
     slot_f[b, S_CF:S_CF + 2 * NN] = 0.0
     for chain in range(2):
@@ -101,7 +101,7 @@ def start_segment(b, j, p, q, ring, slot_f, slot_i, cap, tp, to):
     slot_i[b, I_SUM_EPOCH] = -1
 
 
-@njit(cache=True)
+@hot
 def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
     """Both chains' covariance step, or the frozen one; F into work[0..1], K into work[6][chain], S into
     work[6][2, chain]. Stores G (at rp), K S Kᵀ and diag P_f (at r)."""
@@ -109,9 +109,9 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
         transition(h / (tp if chain == 0 else to), work[chain])
     h_cov = _covariance_step(b, h, slot_f)
     if slot_i[b, I_FROZEN] and abs(h_cov - slot_f[b, S_H]) <= STEADY_REL * slot_f[b, S_H]:
-        ring[b, rp, GP:GP + 2 * NN] = slot_f[b, S_G:S_G + 2 * NN]
-        ring[b, r, CF:CF + 2 * NN] = slot_f[b, S_CFZ:S_CFZ + 2 * NN]
-        ring[b, r, KG:KG + 2 * N] = slot_f[b, S_K:S_K + 2 * N]
+        copy(ring[b, rp, GP:GP + 2 * NN], slot_f[b, S_G:S_G + 2 * NN])
+        copy(ring[b, r, CF:CF + 2 * NN], slot_f[b, S_CFZ:S_CFZ + 2 * NN])
+        copy(ring[b, r, KG:KG + 2 * N], slot_f[b, S_K:S_K + 2 * N])
         for chain in range(2):
             for i in range(N):
                 work[6][chain, i] = slot_f[b, S_K + N * chain + i]
@@ -143,9 +143,9 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
                 slot_f[b, base + N * i + k] = pf[i, k]
         converged = _noise_cov(b, r, chain, f_cov, gain, ring, slot_f, work) and converged
     if converged and abs(h_cov - slot_f[b, S_H]) <= STEADY_REL * h_cov:  # freeze what this step made
-        slot_f[b, S_G:S_G + 2 * NN] = ring[b, rp, GP:GP + 2 * NN]
-        slot_f[b, S_CFZ:S_CFZ + 2 * NN] = ring[b, r, CF:CF + 2 * NN]
-        slot_f[b, S_K:S_K + 2 * N] = ring[b, r, KG:KG + 2 * N]
+        copy(slot_f[b, S_G:S_G + 2 * NN], ring[b, rp, GP:GP + 2 * NN])
+        copy(slot_f[b, S_CFZ:S_CFZ + 2 * NN], ring[b, r, CF:CF + 2 * NN])
+        copy(slot_f[b, S_K:S_K + 2 * N], ring[b, r, KG:KG + 2 * N])
         for chain in range(2):
             slot_f[b, S_S + chain] = work[6][2, chain]
         slot_i[b, I_FROZEN], slot_i[b, I_STEADY], slot_i[b, I_C_LEN] = 1, 1, 0
@@ -155,7 +155,7 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
     slot_f[b, S_H] = h_cov
 
 
-@njit(cache=True)
+@hot
 def _covariance_step(b, h, slot_f):
     """The step the covariance takes: the reference step while h stays within BAND of it, else h itself (a
     dropped frame, a new rate), and the running mean of the steps becomes the reference. The state always
@@ -170,7 +170,7 @@ def _covariance_step(b, h, slot_f):
     return h
 
 
-@njit(cache=True)
+@hot
 def _noise_cov(b, r, chain, f, gain, ring, slot_f, work):
     """C_f = A C_f Aᵀ + K Kᵀ with A = (I - K H) F: the filter's error from unit white measurement noise alone
     (the motion taken as known). Stores it at r; returns whether its diagonal stayed within STEADY_REL."""
@@ -190,7 +190,7 @@ def _noise_cov(b, r, chain, f, gain, ring, slot_f, work):
     return steady
 
 
-@njit(cache=True)
+@hot
 def _correct(b, r, chain, nu, s, ring, work):
     """Store ν and K ν; add K ν to the predicted state work[7]; returns ν·ν / (3 s)."""
     x, gain = work[7], work[6][chain]
@@ -204,7 +204,7 @@ def _correct(b, r, chain, nu, s, ring, work):
     return (nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]) / (3.0 * s)
 
 
-@njit(cache=True)
+@hot
 def _innovation_var(b, rp, chain, f, ring):
     """1 + (F C_f Fᵀ)₀₀: the innovation's variance from the measurement noise alone, in its units.
 
@@ -217,7 +217,7 @@ def _innovation_var(b, rp, chain, f, ring):
     return 1.0 + acc
 
 
-@njit(cache=True)
+@hot
 def _states(b, r, rp, p, q, ring, work):
     """Both chains' predict and update; returns the normalised innovations squared (position, orientation)."""
     x, nu, phi, q_pred = work[7], work[8][0], work[8][1], work[8][2]
@@ -254,7 +254,7 @@ def _states(b, r, rp, p, q, ring, work):
     return nis_p, nis_o
 
 
-@njit(cache=True)
+@hot
 def forward(b, j, key, p, q, h, ring, slot_f, slot_i, tau, work):
     """The filter's step for sample j (the slot's j-th) of slot b, h seconds after the one before, at the slot's
     time scales.

@@ -20,14 +20,14 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from .compiled import hot
 
 N = 4  # states per axis
 _FACT = (1.0, 1.0, 2.0, 6.0, 24.0, 120.0, 720.0, 5040.0)
 DIFFUSE = 1e6  # prior variance of the derivatives at a segment's start, in units of the measurement's
 
 
-@njit(cache=True)
+@hot
 def transition(u, f):
     term = 1.0
     for d in range(N):  # the d-th superdiagonal: u^d / d!
@@ -37,7 +37,7 @@ def transition(u, f):
         term *= u / (d + 1)
 
 
-@njit(cache=True)
+@hot
 def predict_cov(pf, u, f, pp):
     """pp = F pf Fᵀ + Q(u), for f = F(u)."""
     for i in range(N):
@@ -50,7 +50,7 @@ def predict_cov(pf, u, f, pp):
             pp[i, j] = acc + u**e / (_FACT[N - 1 - i] * _FACT[N - 1 - j] * e)
 
 
-@njit(cache=True)
+@hot
 def update_cov(pp, pf, gain):
     """Measurement of state 0 with unit variance: pf and the gain K from the prediction pp; returns S."""
     s = pp[0, 0] + 1.0
@@ -65,7 +65,7 @@ def update_cov(pp, pf, gain):
     return s
 
 
-@njit(cache=True)
+@hot
 def noise_step(a, c, gain, tmp):
     """c = a c aᵀ + K Kᵀ in place (the filter's error from unit measurement noise alone, a = F - K F[0])."""
     for i in range(N):
@@ -82,7 +82,7 @@ def noise_step(a, c, gain, tmp):
             c[i, k] = acc
 
 
-@njit(cache=True)
+@hot
 def start_cov(pf):
     """The posterior after a segment's first measurement under a diffuse prior on the derivatives."""
     for i in range(N):
@@ -93,7 +93,7 @@ def start_cov(pf):
         pf[i, i] = DIFFUSE
 
 
-@njit(cache=True)
+@hot
 def smoother_gain(pf, f, pp, g, work):
     """g = pf Fᵀ pp⁻¹ (Rauch-Tung-Striebel), by a Cholesky solve of pp gᵀ = F pf. work: (N, N)."""
     chol = work
@@ -121,7 +121,7 @@ def smoother_gain(pf, f, pp, g, work):
             g[c, i] = acc / chol[i, i]
 
 
-@njit(cache=True)
+@hot
 def quat_exp_right(q, rv, out):
     """out = q ⊙ Exp(rv): q turned by the body-frame rotation vector rv."""
     a = math.sqrt(rv[0] * rv[0] + rv[1] * rv[1] + rv[2] * rv[2])
@@ -137,7 +137,7 @@ def quat_exp_right(q, rv, out):
         out[i] /= n
 
 
-@njit(cache=True)
+@hot
 def quat_log_between(a, b, rv):
     """rv = Log(ā ⊙ b), the body-frame rotation vector from a to b, whichever sign b has."""
     w = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
