@@ -127,7 +127,7 @@ def test_the_compiled_solution_equals_its_matrix_form():
         i = n // 2
         keys = u - u[i]
         sums = np.empty((1, N_FEATURES))
-        direct_sums(keys, 1.0, x, 0, n, i, 1.0, sums[0])
+        direct_sums(keys, 1.0, x, 0, n, i, 1.0, sums[0], np.empty(7))
         out = np.empty((1, N_OUT))
         solve_windows(sums, np.zeros(1), x[i:i + 1, 3:].copy(), 1.0, 3, out)
         ref = _solve_reference(x - x[i], keys, x[i, 3:])

@@ -75,6 +75,7 @@ class _OnePose:
             view[tuple(slice(0, s) for s in old.shape)] = old  # the scratch grows: it keeps the rows it has
             setattr(self, name, view)
         self._arena = arena
+        self._kernel = self._kernels[kd == np.int64]
         self._first_row = self._rows[:1, :ROW]  # the one a push gives most often
 
     def push_one(self, key, px, py, pz, qw, qx, qy, qz) -> np.ndarray | None:
@@ -113,7 +114,7 @@ class _OnePose:
 class OneBodyWindow(_OnePose, MultiStreamingEstimator):
     """A one-body MultiStreamingEstimator with push_one."""
 
-    _kernel = staticmethod(k.window_one)
+    _kernels = (k.window_one, k.window_one_ns)  # by key type: float seconds, int64 ns
     _views = staticmethod(k.window_views)
     _words = staticmethod(k.window_words)
     _HEADER = k.WH_END
@@ -139,7 +140,7 @@ class OneBodyWindow(_OnePose, MultiStreamingEstimator):
 class OneBodySmoother(_OnePose, MultiSmoother):
     """A one-body MultiSmoother with push_one."""
 
-    _kernel = staticmethod(k.smoother_one)
+    _kernels = (k.smoother_one, k.smoother_one_ns)
     _views = staticmethod(k.smoother_views)
     _words = staticmethod(k.smoother_words)
     _HEADER = k.SH_END

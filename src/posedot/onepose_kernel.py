@@ -1,4 +1,5 @@
-"""The compiled side of onepose: a one-body engine's arena, and one entry per method that pushes one pose.
+"""The compiled side of onepose: a one-body engine's arena, and one entry per method and time type that pushes
+one pose.
 
 Every argument of a compiled call costs its unboxing (~0.1 µs an array,
 ~0.02 µs a number), as much as the push itself once there are twenty. So a
@@ -7,14 +8,14 @@ in the first words, then each of its arrays as a view of a region of it
 (int64 and bool regions through a view of the words), then the result rows.
 An entry takes the pose as eight numbers and the arena, reads the settings
 and carves the views again, and runs the same kernel as the engine's
-generic push on them.
+generic push on them. The entries count no references (posedot.compiled):
+numba would count each view they pass on, at the kernel's entry and exit.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, types
-from numba.extending import overload
+from numba import njit
 
 from .layout import N_FEATURES
 from .rowview import N_COL, P_COL, Q_COL, ROW, T_COL
@@ -106,17 +107,6 @@ def smoother_views(arena, arena_k, cap):
     return ring, rkeys, slot_f, slot_i, ctab, last_key, has_last, work, rows, okeys, ints, a + (cap + 2) * WIDTH
 
 
-def _as_keys(arena, key):
-    """The arena in the type of key: one array argument fewer to unbox."""
-
-
-@overload(_as_keys)
-def _as_keys_typed(arena, key):
-    if isinstance(key, types.Integer):
-        return lambda arena, key: arena.view(np.int64)
-    return lambda arena, key: arena
-
-
 @njit(cache=True, inline="always")
 def _pose_in(key, px, py, pz, qw, qx, qy, qz, rows, okeys):
     """The pose as the kernels' one-sample inputs, in the scratch's last row: (t, p, q) views."""
@@ -127,11 +117,23 @@ def _pose_in(key, px, py, pz, qw, qx, qy, qz, rows, okeys):
     return okeys[r:r + 1], rows[r:r + 1, P_COL:P_COL + 3], rows[r:r + 1, Q_COL:Q_COL + 4]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # no reference counts (posedot.compiled)
 def window_one(key, px, py, pz, qw, qx, qy, qz, o, arena):
-    """Push one pose, estimates from result row o on; returns the rows now filled, or -1 - that for a full
-    buffer (grow the engine, then call again from there). The pose's rejection code is left in ints[CODE]."""
-    words, arena_k = arena.view(np.int64), _as_keys(arena, key)
+    """Push one pose (t float seconds), estimates from result row o on; returns the rows now filled, or -1 - that
+    for a full buffer (grow the engine, then call again from there). The pose's rejection code is left in
+    ints[CODE]."""
+    return _window_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena)
+
+
+@njit(cache=True, _nrt=False)
+def window_one_ns(key, px, py, pz, qw, qx, qy, qz, o, arena):
+    """window_one of a pose whose t is int64 ns: the arena's key-typed words are int64."""
+    return _window_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena.view(np.int64))
+
+
+@njit(cache=True, inline="always")
+def _window_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena_k):
+    words = arena.view(np.int64)
     cap = words[WH_CAP]
     keys, x, sums, st, anchor_key, anchor_x, last_key, last_q, rows, okeys, ints, _ = window_views(arena, arena_k, cap)
     t1, p1, q1 = _pose_in(key, px, py, pz, qw, qx, qy, qz, rows, okeys)
@@ -152,10 +154,20 @@ def window_one(key, px, py, pz, qw, qx, qy, qz, o, arena):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def smoother_one(key, px, py, pz, qw, qx, qy, qz, o, arena):
     """window_one for the smoother, whose kernel writes the result rows itself."""
-    words, arena_k = arena.view(np.int64), _as_keys(arena, key)
+    return _smoother_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena)
+
+
+@njit(cache=True, _nrt=False)
+def smoother_one_ns(key, px, py, pz, qw, qx, qy, qz, o, arena):
+    return _smoother_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena.view(np.int64))
+
+
+@njit(cache=True, inline="always")
+def _smoother_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena_k):
+    words = arena.view(np.int64)
     cap = words[SH_CAP]
     ring, rkeys, slot_f, slot_i, ctab, last_key, has_last, work, rows, okeys, ints, _ = smoother_views(arena, arena_k, cap)
     t1, p1, q1 = _pose_in(key, px, py, pz, qw, qx, qy, qz, rows, okeys)

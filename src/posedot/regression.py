@@ -59,13 +59,12 @@ def prefix_sums(keys, unit, x, start, stop, t_anchor, x_anchor, inv_h, pre):
 
 
 @njit(cache=True)
-def direct_sums(keys, unit, x, lo, hi, i, inv_h, out):
+def direct_sums(keys, unit, x, lo, hi, i, inv_h, out, y):
     """Sums of window [lo, hi) about its own target i.
 
     For windows much narrower than nominal (segment ends, sparse data), where
-    shifting sums from a distant anchor would cancel digits.
+    shifting sums from a distant anchor would cancel digits. y: N_CHANNELS of scratch.
     """
-    y = np.empty(N_CHANNELS)
     for f in range(N_FEATURES):
         out[f] = 0.0
     for j in range(lo, hi):
@@ -98,7 +97,7 @@ def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, narr
     for b in range(b0, b1):
         width = max(width, hi[b_end[b] - 1] - lo[b_start[b]])
     pre = np.empty((width + 1, N_FEATURES))
-    sums = np.empty(N_FEATURES)
+    sums, y = np.empty(N_FEATURES), np.empty(N_CHANNELS)
     for b in range(b0, b1):
         i0, i1 = b_start[b], b_end[b]
         base = lo[i0]
@@ -107,7 +106,7 @@ def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, narr
         prefix_sums(keys, unit, x, base, hi[i1 - 1], keys[anchor], x[anchor], inv_h, pre)
         for i in range(i0, i1):
             if is_narrow(keys, unit, lo[i], hi[i], h, narrow_n):
-                direct_sums(keys, unit, x, lo[i], hi[i], i, inv_h, sums)
+                direct_sums(keys, unit, x, lo[i], hi[i], i, inv_h, sums, y)
                 delta = 0.0
             else:
                 top, bottom = pre[hi[i] - base], pre[lo[i] - base]

@@ -79,6 +79,8 @@ TABLE_REL = 1e-6  # the steady tables are remade when the reference step moves t
 STEADY_ITERATIONS = 2000  # ample to 1e-6 up to ~5 kHz; past it (1 ns steps) the tables stay approximate
 REBUILD = 64  # poses: the tables are remade at most this often (a new step, a new segment), whatever the input
 DECIDE = 0.25  # s: the level is chosen this often (a switch costs the lag's worth of full backward passes)
+SCALES = tuple(LEVEL_STEP**i for i in range(LEVELS))  # constants: a pow per level and pose cost more than a scout
+WEIGHTS = tuple(MARGIN**i for i in range(LEVELS))
 
 
 @hot
@@ -98,7 +100,7 @@ def _steady_tables(b, h, tp, to, slot_f, work):
     pf, pp, f, g, gain, a, c, tmp = work[2], work[3], work[4], work[5], work[6][0], work[13], work[14], work[15]
     for level in range(LEVELS):
         for chain in range(2):
-            u = h / ((tp if chain == 0 else to) * LEVEL_STEP**level)
+            u = h / ((tp if chain == 0 else to) * SCALES[level])
             transition(u, f)
             start_cov(pf)
             c[:] = 0.0
@@ -153,7 +155,7 @@ def _scout_step(b, i, n, h, h_ref, to, slot_f, z_rel, move, ahead):
     own turn this step, ahead = Log(q̂⁻¹ z) against q̂ of HORIZON samples ago. Returns the squared error of the
     scout's prediction made then."""
     o, kg = S_SC + SC_W * i, S_LV + LV_W * (2 * i + 1) + LV_K
-    scale = to * LEVEL_STEP**i
+    scale = to * SCALES[i]
     c1 = h / scale
     c2, c3 = c1 * c1 / 2.0, c1 * c1 * c1 / 6.0
     slot = o + SC_PRED + 3 * (n % HORIZON)
@@ -199,17 +201,17 @@ def adapt(b, j, q, h, h_ref, ring, slot_f, slot_i, tp, to, work):
         c = S_SC + SC_W * i + SC_CRIT
         if n >= WARM:
             slot_f[b, c] = beta * slot_f[b, c] + err
-        weighed = slot_f[b, c] * MARGIN**i
+        weighed = slot_f[b, c] * WEIGHTS[i]
         if weighed < best_w:
             best, best_w = i, weighed
     level = slot_i[b, I_LEVEL]
     every = max(1, int(round(DECIDE / h_ref)))
     if n >= 2 * WARM and best != level and n % every == 0:
-        rescale(b, LEVEL_STEP ** (best - level), ring, slot_f, slot_i, work)
+        rescale(b, SCALES[best] / SCALES[level], ring, slot_f, slot_i, work)
         _load_level(b, best, slot_f[b, S_H], slot_f, slot_i)
         slot_i[b, I_LEVEL] = best
         slot_i[b, I_SWITCHES] += 1
-        slot_f[b, S_T], slot_f[b, S_T + 1] = tp * LEVEL_STEP**best, to * LEVEL_STEP**best
+        slot_f[b, S_T], slot_f[b, S_T + 1] = tp * SCALES[best], to * SCALES[best]
 
 
 @hot

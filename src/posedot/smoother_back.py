@@ -272,9 +272,10 @@ def _body_frame(row, rot, lam_p, lam_o, var, tp, to):
     for a in range(3):
         row[24 + a] = math.sqrt(var_aw + var_th * (aa - row[6 + a] ** 2) + var_w * (vv - row[a] ** 2)
                                 + var_vw * (ww - row[3 + a] ** 2))
+    sigma_w, sigma_al = math.sqrt(var_w), math.sqrt(var_al)
     for a in range(3):
         b1, b2 = (a + 1) % 3, (a + 2) % 3
         row[6 + a] -= row[3 + b1] * row[b2] - row[3 + b2] * row[b1]
         row[18 + a] = math.sqrt(var_vw + var_th * (vv - row[a] ** 2))
-        row[21 + a] = math.sqrt(var_w)
-        row[27 + a] = math.sqrt(var_al)
+        row[21 + a] = sigma_w
+        row[27 + a] = sigma_al

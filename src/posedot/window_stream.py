@@ -65,7 +65,7 @@ def _emit(b, i, hi, keys, x, W, st, anchor_key, anchor_x, unit, win, h, o_body, 
     kb = keys[b]
     _move(b, lo, hi, keys, x, W, st, anchor_key, anchor_x, unit, 1.0 / h)  # narrow or not: WLO stays LO
     if is_narrow(kb, unit, lo, hi, h, narrow_n):
-        direct_sums(kb, unit, x[b], lo, hi, i, 1.0 / h, o_sums[m])
+        direct_sums(kb, unit, x[b], lo, hi, i, 1.0 / h, o_sums[m], o_x[m])  # o_x[m]: scratch, written below
         o_delta[m] = 0.0
     else:
         for f in range(N_FEATURES):
@@ -152,7 +152,7 @@ def _take_pose(b, s, q, st, last_q, last_key, key):
         last_q[b, c] = sign * q[s, c] / nn
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _push(slots, t, p, q, valid, first, keys, x, W, st, anchor_key, anchor_x, last_key, last_q,
           unit, win, gap, reanchor_after, h, tol, centered, flush_all,
           codes, o_body, o_key, o_x, o_sums, o_delta, o_n):
