@@ -121,28 +121,12 @@ def smoother_gain(pf, f, pp, g, work):
             g[c, i] = acc / chol[i, i]
 
 
-# Below these, the trigonometric functions are their series (exact to rounding: the first term left out is
-# under 1e-19 of the result), for the per-step rotations, which are small; libm's calls cost more than the rest.
-SERIES_ANGLE2 = 1.0 / 16.0  # |rv|², rad²: rotations under 0.25 rad
-SERIES_RATIO2 = 1.0 / 400.0  # (|v| / w)² of a unit quaternion: rotations under ~0.1 rad
-
-
-@hot
-def half_angle_terms(a2):
-    """(cos(a/2), sin(a/2) / a) of an angle a from a² alone."""
-    if a2 < SERIES_ANGLE2:
-        z = 0.25 * a2
-        c = 1.0 - z / 2.0 * (1.0 - z / 12.0 * (1.0 - z / 30.0 * (1.0 - z / 56.0 * (1.0 - z / 90.0))))
-        k = 0.5 * (1.0 - z / 6.0 * (1.0 - z / 20.0 * (1.0 - z / 42.0 * (1.0 - z / 72.0 * (1.0 - z / 110.0)))))
-        return c, k
-    a = math.sqrt(a2)
-    return math.cos(0.5 * a), math.sin(0.5 * a) / a
-
-
 @hot
 def quat_exp_right(q, rv, out):
     """out = q ⊙ Exp(rv): q turned by the body-frame rotation vector rv."""
-    w, k = half_angle_terms(rv[0] * rv[0] + rv[1] * rv[1] + rv[2] * rv[2])
+    a = math.sqrt(rv[0] * rv[0] + rv[1] * rv[1] + rv[2] * rv[2])
+    w = math.cos(0.5 * a)
+    k = 0.5 - a * a / 48.0 if a < 1e-4 else math.sin(0.5 * a) / a
     x, y, z = k * rv[0], k * rv[1], k * rv[2]
     out[0] = q[0] * w - q[1] * x - q[2] * y - q[3] * z
     out[1] = q[0] * x + q[1] * w + q[2] * z - q[3] * y
@@ -154,20 +138,6 @@ def quat_exp_right(q, rv, out):
 
 
 @hot
-def log_factor(s2, w):
-    """2 atan2(s, w) / s from s2 = s² of a unit quaternion's vector part and its w ≥ 0: Log's factor from the
-    vector part to the rotation vector."""
-    if s2 < SERIES_RATIO2 * w * w:
-        r2 = s2 / (w * w)
-        acc = 1.0 / 13.0
-        for m in range(5, -1, -1):  # atan(r) / r = Σ (-r²)^m / (2m + 1), to m = 6
-            acc = 1.0 / (2 * m + 1) - r2 * acc
-        return 2.0 / w * acc
-    s = math.sqrt(s2)
-    return 2.0 * math.atan2(s, w) / s
-
-
-@hot
 def quat_log_between(a, b, rv):
     """rv = Log(ā ⊙ b), the body-frame rotation vector from a to b, whichever sign b has."""
     w = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
@@ -176,5 +146,6 @@ def quat_log_between(a, b, rv):
     z = a[0] * b[3] - a[1] * b[2] + a[2] * b[1] - a[3] * b[0]
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
-    k = log_factor(x * x + y * y + z * z, w)
+    s = math.sqrt(x * x + y * y + z * z)
+    k = 2.0 / w if s < 1e-8 else 2.0 * math.atan2(s, w) / s
     rv[0], rv[1], rv[2] = k * x, k * y, k * z
