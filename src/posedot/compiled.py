@@ -5,8 +5,9 @@ function's entry and exit, with an atomic operation each (~10 ns on this
 machine); in a function with loops it cannot prove most of them redundant.
 For the smoother's step that was most of its cost. A kernel that allocates
 nothing and returns no array needs none of them: `hot` compiles it without
-(numba's `_nrt` option), and numba refuses at compile time a `hot` function
-that allocates.
+(numba's `_nrt` option). numba refuses at compile time, naming the line, a
+`hot` function that allocates (so do the compiled functions it calls, which
+it compiles under the same rule) or that takes a new array back from a call.
 """
 
 from __future__ import annotations
