@@ -79,7 +79,7 @@ TABLE_REL = 1e-6  # the steady tables are remade when the reference step moves t
 STEADY_ITERATIONS = 2000  # ample to 1e-6 up to ~5 kHz; past it (1 ns steps) the tables stay approximate
 REBUILD = 64  # poses: the tables are remade at most this often (a new step, a new segment), whatever the input
 DECIDE = 0.25  # s: the level is chosen this often (a switch costs the lag's worth of full backward passes)
-SCALES = tuple(LEVEL_STEP**i for i in range(LEVELS))  # constants: a pow per level and pose cost more than a scout
+SCALES = tuple(LEVEL_STEP**i for i in range(LEVELS))  # constants, not a pow per level and pose
 WEIGHTS = tuple(MARGIN**i for i in range(LEVELS))
 
 
