@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .compiled import hot
 from .layout import N_FEATURES
 from .rowview import N_COL, P_COL, Q_COL, ROW, T_COL
 from .smoother import _push as _smoother_push
@@ -117,7 +118,7 @@ def _pose_in(key, px, py, pz, qw, qx, qy, qz, rows, okeys):
     return okeys[r:r + 1], rows[r:r + 1, P_COL:P_COL + 3], rows[r:r + 1, Q_COL:Q_COL + 4]
 
 
-@njit(cache=True, _nrt=False)  # no reference counts (posedot.compiled)
+@hot
 def window_one(key, px, py, pz, qw, qx, qy, qz, o, arena):
     """Push one pose (t float seconds), estimates from result row o on; returns the rows now filled, or -1 - that
     for a full buffer (grow the engine, then call again from there). The pose's rejection code is left in
@@ -125,7 +126,7 @@ def window_one(key, px, py, pz, qw, qx, qy, qz, o, arena):
     return _window_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena)
 
 
-@njit(cache=True, _nrt=False)
+@hot
 def window_one_ns(key, px, py, pz, qw, qx, qy, qz, o, arena):
     """window_one of a pose whose t is int64 ns: the arena's key-typed words are int64."""
     return _window_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena.view(np.int64))
@@ -154,13 +155,13 @@ def _window_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena_k):
     return m
 
 
-@njit(cache=True, _nrt=False)
+@hot
 def smoother_one(key, px, py, pz, qw, qx, qy, qz, o, arena):
     """window_one for the smoother, whose kernel writes the result rows itself."""
     return _smoother_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena)
 
 
-@njit(cache=True, _nrt=False)
+@hot
 def smoother_one_ns(key, px, py, pz, qw, qx, qy, qz, o, arena):
     return _smoother_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena.view(np.int64))
 

@@ -138,7 +138,7 @@ def solve_row(S, d, q, h, min_samples, o):
     o[OUT_VALID] = 1.0
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy")  # posedot.compiled.hot, with numpy's error model
 def solve_windows(sums, delta, q_t, h, min_samples, out):
     """solve_row on every row: sums (k, N_FEATURES), delta (k,), q_t (k, 4); writes out (k, N_OUT)."""
     for r in range(sums.shape[0]):

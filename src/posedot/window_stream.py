@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .compiled import hot
 from .layout import N_FEATURES
 from .regression import add_features, direct_sums, is_narrow
 from .samples import _OK, sample_problem
@@ -152,7 +153,7 @@ def _take_pose(b, s, q, st, last_q, last_key, key):
         last_q[b, c] = sign * q[s, c] / nn
 
 
-@njit(cache=True, _nrt=False)
+@hot
 def _push(slots, t, p, q, valid, first, keys, x, W, st, anchor_key, anchor_x, last_key, last_q,
           unit, win, gap, reanchor_after, h, tol, centered, flush_all,
           codes, o_body, o_key, o_x, o_sums, o_delta, o_n):
