@@ -43,6 +43,34 @@ def test_exactly_three_samples_give_estimates_without_sigma():
     assert np.isnan(est.sigma_v).all()  # no residual degrees of freedom
 
 
+def _with_absurd_position(huge):
+    t, p, q = _poses(n=300)
+    clean = posedot.estimate(t, p, q, window=0.05)
+    p[150] = [huge, -huge, huge]
+    return t, p, q, clean
+
+
+@pytest.mark.parametrize("huge", [1e154, 1e200, 1e308])
+def test_a_finite_but_absurd_position_never_gives_a_valid_row_that_is_not_finite(huge):
+    """A pose of 1e308 m overflows its windows' sums: those rows are invalid, in batch and streaming alike."""
+    t, p, q, _ = _with_absurd_position(huge)
+    est = posedot.estimate(t, p, q, window=0.05)
+    stream = posedot.StreamingEstimator(window=0.05)
+    parts = [stream.push(t[i], p[i], q[i]).estimates for i in range(len(t))] + [stream.flush()]
+    streamed = (np.concatenate([e.valid for e in parts]), np.concatenate([e.v for e in parts]))
+    for valid, v in ((est.valid, est.v), streamed):
+        assert np.isfinite(v[valid]).all()
+
+
+@pytest.mark.xfail(strict=True, reason="known defect: an absurd sample's squares cancel every window of its block's "
+                   "prefix sums, also those that do not reach it (valid rows with v = 0); no outlier rule yet")
+def test_an_absurd_position_leaves_the_windows_that_do_not_reach_it_alone():
+    t, p, q, clean = _with_absurd_position(1e154)
+    est = posedot.estimate(t, p, q, window=0.05)
+    far = np.abs(t - t[150]) > 0.05
+    np.testing.assert_allclose(est.v[far], clean.v[far], rtol=0, atol=1e-12)
+
+
 def test_dropouts_split_and_are_invalid():
     t, p, q = _poses(n=300)
     valid = np.ones(len(t), dtype=bool)

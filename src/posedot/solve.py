@@ -8,11 +8,15 @@ posedot.uncertainty. Layouts: posedot.layout.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
-from .layout import OUT_VALID, Y0, YY0
+from .layout import OUT_VALID, OUTPUTS, Y0, YY0
 from .uncertainty import propagate_sigma
+
+N_ESTIMATES = 3 * OUTPUTS.index("sigma_v")  # the row's values before its σ (which may be NaN: n = 3 leaves no dof)
 
 #: A window is degenerate when det(G) < DEGENERATE_DET * G00*G11*G22, for the
 #: normal matrix G of the fit about the target time. The ratio lies in [0, 1]
@@ -129,6 +133,10 @@ def solve_row(S, d, q, h, min_samples, o):
     o[6] = a_reg[0] - (om[1] * v[2] - om[2] * v[1])
     o[7] = a_reg[1] - (om[2] * v[0] - om[0] * v[2])
     o[8] = a_reg[2] - (om[0] * v[1] - om[1] * v[0])
+    for f in range(N_ESTIMATES):  # overflowed sums (a pose of 1e308 in the window): invalid, never NaN with valid
+        if not math.isfinite(o[f]):
+            _invalid(o)
+            return
     c11 = a11 * inv * ih2
     c22 = 4.0 * a22 * inv * ih2 * ih2
     c12 = 2.0 * a12 * inv * ih2 * ih
