@@ -62,13 +62,35 @@ def test_a_finite_but_absurd_position_never_gives_a_valid_row_that_is_not_finite
         assert np.isfinite(v[valid]).all()
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: an absurd sample's squares cancel every window of its block's "
-                   "prefix sums, also those that do not reach it (valid rows with v = 0); no outlier rule yet")
-def test_an_absurd_position_leaves_the_windows_that_do_not_reach_it_alone():
-    t, p, q, clean = _with_absurd_position(1e154)
-    est = posedot.estimate(t, p, q, window=0.05)
-    far = np.abs(t - t[150]) > 0.05
-    np.testing.assert_allclose(est.v[far], clean.v[far], rtol=0, atol=1e-12)
+
+def _streamed(t, p, q, **kw):
+    stream = posedot.StreamingEstimator(**kw)
+    parts = [stream.push(t[i], p[i], q[i]).estimates for i in range(len(t))] + [stream.flush()]
+    return np.concatenate([e.v for e in parts]), np.concatenate([e.valid for e in parts])
+
+
+#: settings, and the targets whose windows cannot reach sample 150 (100 Hz, jitter well under 5 ms)
+_OUT_OF_REACH = [
+    ({"window": 0.05}, lambda i, t: np.abs(t - t[150]) > 0.03),
+    ({"window": 0.05, "mode": "causal"}, lambda i, t: (t < t[150]) | (t - t[150] > 0.055)),
+    ({"window_samples": 9}, lambda i, t: np.abs(i - 150) > 4),
+]
+
+
+@pytest.mark.parametrize("huge", [1e3, 1e9, 1e100, 1e154])
+@pytest.mark.parametrize("settings, out_of_reach", _OUT_OF_REACH)
+def test_an_absurd_position_leaves_the_windows_that_do_not_reach_it_alone(huge, settings, out_of_reach):
+    """Its squares would cancel the digits of every window differenced past it (prefix sums in batch, add and
+    remove in streaming); those windows are summed again, so they match the clean data's to rounding."""
+    t, p, q, _ = _with_absurd_position(huge)
+    _, p_clean, _ = _poses(n=300)
+    clean = posedot.estimate(t, p_clean, q, **settings)
+    est = posedot.estimate(t, p, q, **settings)
+    far = out_of_reach(np.arange(len(t)), t)
+    assert clean.valid[far].sum() > 250  # (a causal window's first rows have too few samples)
+    for v, valid in ((est.v, est.valid), _streamed(t, p, q, **settings)):
+        np.testing.assert_array_equal(valid[far], clean.valid[far])
+        np.testing.assert_allclose(v[far], clean.v[far], rtol=0, atol=1e-12)
 
 
 def test_dropouts_split_and_are_invalid():

@@ -73,6 +73,21 @@ def direct_sums(keys, unit, x, lo, hi, i, inv_h, out, y):
         add_features((keys[j] - keys[i]) * unit * inv_h, y, 1.0, out)
 
 
+#: A window's Σ y_c² over positions (c = x, y, z) below CANCELLED × the sum it was taken from
+#: means samples outside it (a jump, or an absurd pose elsewhere in the block) cancelled its
+#: digits: it is summed again, directly. A ratio of squares, so it does not depend on the unit;
+#: at 1e-6 the window's linear sums keep ~13 of their 16 digits relative to its own spread.
+CANCELLED = 1e-6
+SQUARES = (YY0, YY0 + 3, YY0 + 5)  # Σ x², Σ y², Σ z² in the feature vector
+
+
+@njit(cache=True, inline="always")
+def cancelled(window, xx, yy, zz):
+    """True when the window's position squares lost their digits to the totals xx, yy, zz (NaN included)."""
+    return not (window[SQUARES[0]] >= CANCELLED * xx and window[SQUARES[1]] >= CANCELLED * yy
+                and window[SQUARES[2]] >= CANCELLED * zz)
+
+
 #: Narrow windows of at most this many samples are summed directly (O(samples) each). A wider
 #: one (a window far longer than the data: a huge query window) takes the prefix sums, whose
 #: anchor is then within the window anyway, so the re-estimate of n poses stays O(n).
@@ -105,13 +120,16 @@ def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, narr
         pre[0] = 0.0
         prefix_sums(keys, unit, x, base, hi[i1 - 1], keys[anchor], x[anchor], inv_h, pre)
         for i in range(i0, i1):
-            if is_narrow(keys, unit, lo[i], hi[i], h, narrow_n):
-                direct_sums(keys, unit, x, lo[i], hi[i], i, inv_h, sums, y)
-                delta = 0.0
-            else:
+            direct = is_narrow(keys, unit, lo[i], hi[i], h, narrow_n)
+            if not direct:
                 top, bottom = pre[hi[i] - base], pre[lo[i] - base]
                 for f in range(N_FEATURES):
                     sums[f] = top[f] - bottom[f]
+                direct = cancelled(sums, top[SQUARES[0]], top[SQUARES[1]], top[SQUARES[2]])
+            if direct:
+                direct_sums(keys, unit, x, lo[i], hi[i], i, inv_h, sums, y)
+                delta = 0.0
+            else:
                 delta = (keys[i] - keys[anchor]) * unit * inv_h
             solve_row(sums, delta, x[i, 3:], h, min_samples, out[i])
 

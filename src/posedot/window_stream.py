@@ -8,7 +8,8 @@ The helpers are inlined by LLVM (forceinline): a compiled call's reference count
 arguments cost more than the work, and numba's own inlining (inline="always") took ~70 s to
 compile the kernel cold, against ~20 s. Every 2Δt (or block of samples)
 the anchor moves to the newest pose and the window's sums are recomputed exactly in the new
-frame, so add/remove rounding never accumulates.
+frame, so add/remove rounding never accumulates; a removal that cancels the rest's digits
+(posedot.regression.cancelled) sums the window again at once.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from numba import njit
 
 from .compiled import hot
 from .layout import N_FEATURES
-from .regression import add_features, direct_sums, is_narrow
+from .regression import SQUARES, add_features, cancelled, direct_sums, is_narrow
 from .samples import _OK, sample_problem
 from .timebase import beyond
 
@@ -46,8 +47,14 @@ def _move(b, lo, hi, keys, x, W, st, anchor_key, anchor_x, unit, inv_h):
     kb, xb, ak, ax = keys[b], x[b], anchor_key[b], anchor_x[b]
     for j in range(st[b, _WHI], hi):
         _accumulate(kb, unit, xb, j, ak, ax, inv_h, 1.0, Wb)
+    xx, yy, zz = Wb[SQUARES[0]], Wb[SQUARES[1]], Wb[SQUARES[2]]
     for j in range(st[b, _WLO], lo):
         _accumulate(kb, unit, xb, j, ak, ax, inv_h, -1.0, Wb)
+    if st[b, _WLO] < lo and cancelled(Wb, xx, yy, zz):  # what left took the rest's digits: sum it again
+        for f in range(N_FEATURES):
+            Wb[f] = 0.0
+        for j in range(lo, hi):
+            _accumulate(kb, unit, xb, j, ak, ax, inv_h, 1.0, Wb)
     st[b, _WLO] = lo
     st[b, _WHI] = hi
 
