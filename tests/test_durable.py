@@ -440,7 +440,7 @@ def test_a_segment_whose_start_retention_trimmed_gives_back_the_states_its_poses
     """The oldest segment after retention has no start marker: restore keeps the states whose estimate the kept
     poses still determine as published (a window's length in, or the smoother's settle time), equal to 1e-9."""
     import posedot
-    from posedot.smoother import settle_time
+    from posedot.smoother_settings import settle_time
     from posedot.synthetic import truth
     from posedot_service.restore import reestimated
     from posedot_service.settings_estimator import EstimatorSettings

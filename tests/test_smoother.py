@@ -7,7 +7,8 @@ from hypothesis import strategies as st
 
 import posedot
 from posedot import quaternion as quat
-from posedot.smoother import DEFAULT_SMOOTHING, MultiSmoother
+from posedot.smoother import MultiSmoother
+from posedot.smoother_settings import DEFAULT_SMOOTHING
 from posedot.synthetic import jittered_times, truth
 
 from helpers import noisy

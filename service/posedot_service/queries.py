@@ -13,7 +13,7 @@ import zenoh
 
 import posedot
 from posedot.regression import N_OUT
-from posedot.smoother import settle_time
+from posedot.smoother_settings import settle_time
 from posedot.timebase import seconds
 
 from . import wire

@@ -18,7 +18,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from posedot.smoother import settle_time
+from posedot.smoother_settings import settle_time
 
 from .engine import Engines
 from .store import EST_WIDTH, POSE_WIDTH, estimate_table

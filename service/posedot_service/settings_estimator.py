@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, NonNegativeFloat, PositiveFloat, model_validator
 
-from posedot.smoother import DEFAULT_LAG, MIN_SAMPLES
+from posedot.smoother_settings import DEFAULT_LAG, MIN_SAMPLES
 
 _SMOOTHER_ONLY = ("lag", "smoothing")
 

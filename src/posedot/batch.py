@@ -142,7 +142,8 @@ def estimate(
 
     Raises InvalidPose naming the first bad sample.
     """
-    from .smoother import check_method, smooth
+    from .smoother import smooth
+    from .smoother_settings import check_method
 
     check_method(method, window, window_samples, lag, smoothing)
     if method == "smoother":

@@ -55,7 +55,7 @@ def bench_streaming(repeat: int, quick: bool) -> dict:
 
     windows = {10: 0.01, 100: 0.1, 1000: 1.0}
     cases = {f"window_{k}": run(window=w) for k, w in windows.items()}
-    from .smoother import DEFAULT_SMOOTHING
+    from .smoother_settings import DEFAULT_SMOOTHING
 
     for method, kw in (("window", {"window": 0.02}), ("smoother", {"method": "smoother", "smoothing": DEFAULT_SMOOTHING})):
         for mode in ("centered", "causal"):
@@ -124,8 +124,8 @@ def bench_smoother(repeat: int, quick: bool) -> dict:
     """µs per pose of method="smoother" beside the window method's, interleaved: batch, the compiled streaming path
     (the service's: 1000 poses a push), and StreamingEstimator.push pose by pose."""
     from .multistream import MultiStreamingEstimator
-    from .smoother import DEFAULT_SMOOTHING as FIXED
     from .smoother import MultiSmoother
+    from .smoother_settings import DEFAULT_SMOOTHING as FIXED
 
     n = 100_000 if quick else 1_000_000
     t = jittered_times(n, 285.714, seed=5)  # BROAD's rate, where the defaults were tuned

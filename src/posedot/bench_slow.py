@@ -14,7 +14,7 @@ import numpy as np
 
 from . import quaternion as quat
 from .batch import estimate
-from .smoother import DEFAULT_SMOOTHING
+from .smoother_settings import DEFAULT_SMOOTHING
 from .synthetic import truth
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0)

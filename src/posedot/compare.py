@@ -8,7 +8,7 @@ import numpy as np
 
 from .batch import Estimates
 from .imu import STANDARD_GRAVITY, VirtualImu, _skew
-from .smoother import default_max_gap
+from .smoother_settings import default_max_gap
 from .timebase import seconds
 
 

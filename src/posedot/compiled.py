@@ -18,7 +18,7 @@ hot = njit(cache=True, _nrt=False)
 
 
 @hot
-def copy(dst, src):
+def copy_into(dst, src):
     """dst[:] = src for 1-D views of different arrays (numba's slice assignment may allocate, for overlaps)."""
     for i in range(src.shape[0]):
         dst[i] = src[i]

@@ -17,7 +17,8 @@ import numpy as np
 from . import onepose_kernel as k
 from .multistream import MultiStreamingEstimator
 from .rowview import ROW
-from .smoother import TAU, MultiSmoother
+from .smoother import MultiSmoother
+from .smoother_settings import TAU
 from .timebase import span
 from .validation import QUAT_NORM_TOLERANCE
 

@@ -10,96 +10,18 @@ needs no noise setting. A gap longer than max_gap, or a dropout, restarts it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from .compiled import copy, hot
+from .compiled import copy_into, hot
 from .regression import N_OUT, OUT_VALID
 from .samples import sample_problem
-from .smoother_adapt import LEVEL_STEP, adapt, start_scouts
+from .smoother_adapt import adapt, start_scouts
 from .smoother_back import estimate_row
 from .smoother_kernel import C_WIDTH, HORIZON, I_ADAPT, I_C_LEN, I_END, I_NEXT, I_OPEN, I_SEG, LEVELS, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, S_HREF, S_T, forward, start_segment
 from .smoother_model import N
+from .smoother_settings import TAU, Smoothing
 from .timebase import beyond, edge_resolution, span
-from .validation import QUAT_NORM_TOLERANCE, check_quat_order, finite_number, to_wxyz
-
-METHODS = ("window", "smoother")
-DEFAULT_LAG = 0.06
-DEFAULT_SMOOTHING = (0.012, 0.007)  # s: position, orientation; fixed, or where the adaptive ones start
-TAU = 1.0  # s: the noise scale's memory
-MIN_SAMPLES = N + 1  # a cubic per axis, and one innovation more for the noise scale
-
-
-@dataclass(frozen=True)
-class Smoothing:
-    lag: float
-    position: float  # the chains' time scales T, s
-    orientation: float
-    max_gap: float
-    min_samples: int
-    adaptive: bool = True  # the time scales follow the motion from (position, orientation) up (smoother_adapt)
-
-    @classmethod
-    def of(cls, lag=None, smoothing=None, max_gap=None, min_samples=None, mode="centered") -> "Smoothing":
-        """Validated settings: lag (s, ≥ 0; causal mode is lag 0, the filter alone), smoothing: "adaptive" (None, the
-        default: from DEFAULT_SMOOTHING up to ADAPTIVE_RANGE times it, as the motion asks) or fixed time scales
-        (T_position, T_orientation) s."""
-        if mode not in ("centered", "causal"):
-            raise ValueError(f"mode must be 'centered' or 'causal', not {mode!r}")
-        min_samples = MIN_SAMPLES if min_samples is None else min_samples
-        lag = DEFAULT_LAG if lag is None else lag
-        if not finite_number(lag) or lag < 0:
-            raise ValueError(f"lag must be a number of seconds >= 0, not {lag!r}")
-        adaptive = smoothing is None or (isinstance(smoothing, str) and smoothing == "adaptive")
-        smoothing = DEFAULT_SMOOTHING if adaptive else smoothing
-        if isinstance(smoothing, str):
-            raise ValueError(f"smoothing must be two time scales (position, orientation) in seconds or 'adaptive', not {smoothing!r}")
-        try:
-            tp, to = smoothing
-        except (TypeError, ValueError):
-            raise ValueError(f"smoothing must be two time scales (position, orientation) in seconds, not {smoothing!r}") from None
-        for name, v in (("position", tp), ("orientation", to)):
-            if not finite_number(v) or v <= 0:
-                raise ValueError(f"smoothing {name} must be a positive number of seconds, not {v!r}")
-        max_gap = default_max_gap(lag) if max_gap is None else max_gap
-        if not finite_number(max_gap) or max_gap <= 0:
-            raise ValueError(f"max_gap must be a positive number of seconds, not {max_gap!r}")
-        if not (isinstance(min_samples, (int, np.integer)) and not isinstance(min_samples, bool) and min_samples >= MIN_SAMPLES):
-            raise ValueError(f"min_samples must be an integer >= {MIN_SAMPLES} for the smoother (a cubic per axis and the noise), "
-                             f"not {min_samples!r}")
-        return cls(0.0 if mode == "causal" else float(lag), float(tp), float(to), float(max_gap), int(min_samples), adaptive)
-
-    def longest(self) -> float:
-        """The longest time scale either chain may run at."""
-        return max(self.position, self.orientation) * (ADAPTIVE_RANGE if self.adaptive else 1.0)
-
-
-def check_method(method, window=None, window_samples=None, lag=None, smoothing=None) -> None:
-    """The method is one of METHODS and is given only its own settings (ValueError naming what is not)."""
-    if method not in METHODS:
-        raise ValueError(f"method must be 'window' or 'smoother', not {method!r}")
-    if method == "smoother" and (window is not None or window_samples is not None):
-        raise ValueError("method='smoother' takes lag and smoothing, not window or window_samples")
-    if method == "window" and (lag is not None or smoothing is not None):
-        raise ValueError("lag and smoothing apply to method='smoother'")
-
-
-ADAPTIVE_RANGE = LEVEL_STEP ** (LEVELS - 1)
-SETTLE = 50  # time scales after which a segment's start no longer shows (measured: 1e-9 of scale at 40, 1e-11 at 50)
-
-
-def settle_time(smoothing=None, lag=None) -> float:
-    """Seconds of poses before t that make its estimate what the whole history gives, to 1e-9 of scale: the
-    start of a segment fades over SETTLE time scales (re-estimates, and a restore whose start was trimmed).
-    Adaptive time scales also remember which level the history chose: the same poses from the segment's
-    start give the same estimates, but a later start may switch at other samples."""
-    return SETTLE * Smoothing.of(lag, smoothing).longest() + (DEFAULT_LAG if lag is None else lag)
-
-
-def default_max_gap(lag: float) -> float:
-    """A longer step restarts the smoother: its lag, and at least 0.1 s."""
-    return max(float(lag), 0.1)
+from .validation import QUAT_NORM_TOLERANCE, check_quat_order, to_wxyz
 
 
 @hot
@@ -109,7 +31,7 @@ def _emit_next(b, ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key,
     k, m = slot_i[b, I_NEXT], slot_i[b, I_END] - 1
     o_n[o] = estimate_row(b, k, m, ring, slot_f, slot_i, ctab, slot_f[b, S_T], slot_f[b, S_T + 1], min_n, work, o_rows[o])
     o_slot[o], o_key[o] = b, rkeys[b, k % cap]
-    copy(o_rows[o, N_OUT:], ring[b, k % cap, RAW:RAW + 7])
+    copy_into(o_rows[o, N_OUT:], ring[b, k % cap, RAW:RAW + 7])
     slot_i[b, I_NEXT] = k + 1
     return o + 1
 
@@ -161,14 +83,14 @@ def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, la
             o_slot[o], o_key[o], o_n[o] = b, key, 0
             o_rows[o, :OUT_VALID] = np.nan
             o_rows[o, OUT_VALID] = 0.0
-            copy(o_rows[o, N_OUT:N_OUT + 3], p[s])
-            copy(o_rows[o, N_OUT + 3:N_OUT + 7], q[s])
+            copy_into(o_rows[o, N_OUT:N_OUT + 3], p[s])
+            copy_into(o_rows[o, N_OUT + 3:N_OUT + 7], q[s])
             o += 1
             continue
         r = j % cap
         rkeys[b, r] = key
-        copy(ring[b, r, RAW:RAW + 3], p[s])
-        copy(ring[b, r, RAW + 3:RAW + 7], q[s])
+        copy_into(ring[b, r, RAW:RAW + 3], p[s])
+        copy_into(ring[b, r, RAW + 3:RAW + 7], q[s])
         slot_i[b, I_END] = j + 1
         if slot_i[b, I_ADAPT] and j > slot_i[b, I_SEG]:
             adapt(b, j, q[s], h, slot_f[b, S_HREF] if slot_f[b, S_HREF] > 0 else h, ring, slot_f, slot_i, tp, to, work)

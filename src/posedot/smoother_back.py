@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .compiled import copy, hot
+from .compiled import copy_into, hot
 from .regression import OUT_VALID
 from .smoother_kernel import (
     C_C,
@@ -163,7 +163,7 @@ def _variances(b, k, m, ring, slot_f, slot_i, ctab, tp, to, work):
     U_{j-1} = G (U_j A_j - K_j F_j[0]), V_{j-1} = G (V_j + y yᵀ) Gᵀ, y = (I + U_j) K_j, A_j = F_j - K_j F_j[0]."""
     frozen = slot_i[b, I_STEADY] >= m - k + 1
     if frozen and ctab[b, m - k, C_EPOCH] == slot_i[b, I_EPOCH]:
-        copy(slot_f[b, S_VAR:S_VAR + 2 * N], ctab[b, m - k, C_VAR:C_VAR + 2 * N])
+        copy_into(slot_f[b, S_VAR:S_VAR + 2 * N], ctab[b, m - k, C_VAR:C_VAR + 2 * N])
         return
     cap = ring.shape[1]
     u, v, a, w, tmp, f, y = work[2], work[3], work[4], work[5], work[12], work[13], work[14][0]
@@ -205,7 +205,7 @@ def _variances(b, k, m, ring, slot_f, slot_i, ctab, tp, to, work):
                     acc += ((i == c) + u[i, c]) * ring[b, k % cap, base + N * c + d] * ((i == d) + u[i, d])
             slot_f[b, S_VAR + N * chain + i] = acc
     if frozen:
-        copy(ctab[b, m - k, C_VAR:C_VAR + 2 * N], slot_f[b, S_VAR:S_VAR + 2 * N])
+        copy_into(ctab[b, m - k, C_VAR:C_VAR + 2 * N], slot_f[b, S_VAR:S_VAR + 2 * N])
         ctab[b, m - k, C_EPOCH] = slot_i[b, I_EPOCH]
 
 

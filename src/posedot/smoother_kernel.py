@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from .compiled import copy, hot
+from .compiled import copy_into, hot
 from .smoother_model import N, noise_step, predict_cov, quat_exp_right, quat_log_between, smoother_gain, start_cov, transition, update_cov
 
 
@@ -109,9 +109,9 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
         transition(h / (tp if chain == 0 else to), work[chain])
     h_cov = _covariance_step(b, h, slot_f)
     if slot_i[b, I_FROZEN] and abs(h_cov - slot_f[b, S_H]) <= STEADY_REL * slot_f[b, S_H]:
-        copy(ring[b, rp, GP:GP + 2 * NN], slot_f[b, S_G:S_G + 2 * NN])
-        copy(ring[b, r, CF:CF + 2 * NN], slot_f[b, S_CFZ:S_CFZ + 2 * NN])
-        copy(ring[b, r, KG:KG + 2 * N], slot_f[b, S_K:S_K + 2 * N])
+        copy_into(ring[b, rp, GP:GP + 2 * NN], slot_f[b, S_G:S_G + 2 * NN])
+        copy_into(ring[b, r, CF:CF + 2 * NN], slot_f[b, S_CFZ:S_CFZ + 2 * NN])
+        copy_into(ring[b, r, KG:KG + 2 * N], slot_f[b, S_K:S_K + 2 * N])
         for chain in range(2):
             for i in range(N):
                 work[6][chain, i] = slot_f[b, S_K + N * chain + i]
@@ -143,9 +143,9 @@ def _covariances(b, r, rp, h, ring, slot_f, slot_i, tp, to, work):
                 slot_f[b, base + N * i + k] = pf[i, k]
         converged = _noise_cov(b, r, chain, f_cov, gain, ring, slot_f, work) and converged
     if converged and abs(h_cov - slot_f[b, S_H]) <= STEADY_REL * h_cov:  # freeze what this step made
-        copy(slot_f[b, S_G:S_G + 2 * NN], ring[b, rp, GP:GP + 2 * NN])
-        copy(slot_f[b, S_CFZ:S_CFZ + 2 * NN], ring[b, r, CF:CF + 2 * NN])
-        copy(slot_f[b, S_K:S_K + 2 * N], ring[b, r, KG:KG + 2 * N])
+        copy_into(slot_f[b, S_G:S_G + 2 * NN], ring[b, rp, GP:GP + 2 * NN])
+        copy_into(slot_f[b, S_CFZ:S_CFZ + 2 * NN], ring[b, r, CF:CF + 2 * NN])
+        copy_into(slot_f[b, S_K:S_K + 2 * N], ring[b, r, KG:KG + 2 * N])
         for chain in range(2):
             slot_f[b, S_S + chain] = work[6][2, chain]
         slot_i[b, I_FROZEN], slot_i[b, I_STEADY], slot_i[b, I_C_LEN] = 1, 1, 0

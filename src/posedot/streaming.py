@@ -11,7 +11,7 @@ from .errors import InvalidPose
 from .onepose import OneBodySmoother, OneBodyWindow, pose_numbers
 from .rowview import ROW, RowEstimates
 from .samples import rejection
-from .smoother import Smoothing, check_method
+from .smoother_settings import Smoothing, check_method
 from .validation import check_quat_order, to_wxyz
 from .windows import Window
 
