@@ -215,7 +215,9 @@ def test_the_smoother_on_the_command_line(tmp_path):
                            smoothing="adaptive", valid=tab.present)
     got = np.array([float(r[header.index("omega_x")]) for r in rows])
     np.testing.assert_allclose(got[est.valid], est.omega[est.valid, 0], rtol=1e-9, atol=1e-12)
-    for args, msg in ((("--lag", "0.05"), "apply to --method smoother"), (("--method", "smoother", "--window", "0.1"), "not --window"),
+    for args, msg in ((("--lag", "0.05"), "apply to --method smoother"), (("--max-lag", "0.3"), "apply to --method smoother"),
+                      (("--method", "smoother", "--lag", "0.1", "--max-lag", "0.05"), "max_lag must be a number of seconds >= lag"),
+                      (("--method", "smoother", "--window", "0.1"), "not --window"),
                       (("--method", "smoother", "--smoothing", "0.01"), "2 comma-separated numbers"),
                       (("--method", "smoother", "--smoothing", "auto"), "(or adaptive)")):
         proc = run("estimate", DATA / "broad_15_excerpt.csv", "-o", tmp_path / "x.csv", *args, check=False)

@@ -446,7 +446,7 @@ def test_a_segment_whose_start_retention_trimmed_gives_back_the_states_its_poses
     from posedot_service.settings_estimator import EstimatorSettings
 
     settings = EstimatorSettings(modes=[mode], **({"window": 0.1} if method == "window" else {"method": "smoother"}))
-    t = 1_700_000_000.0 + np.arange(2000) / 200.0
+    t = 1_700_000_000.0 + np.arange(7000) / 200.0  # 35 s: past the adaptive smoother's settle time (~20 s)
     tr = truth(t - t[0])
     published = posedot.estimate(t, tr["p"], tr["q"], mode=mode, **settings.window_kwargs())  # the whole segment
     cut = 500  # retention took the first 500 poses and the segment's start marker

@@ -77,6 +77,9 @@ def test_serve_command_drains_and_flushes_centred_estimates_on_a_signal(tmp_path
         ({"POSEDOT_ESTIMATOR__MODES": "causal"}, "POSEDOT_ESTIMATOR__MODES: not valid JSON"),
         ({"POSEDOT_HISTORY__MAX_BODYS": "3"}, "POSEDOT_HISTORY__MAX_BODYS: no such setting"),
         ({"POSEDOT_LISTEN": "x"}, "POSEDOT_LISTEN: no such setting"),
+        ({"POSEDOT_ESTIMATOR__MAX_LAG": "0.3"}, 'max_lag applies to method = "smoother"'),
+        ({"POSEDOT_ESTIMATOR__METHOD": "smoother", "POSEDOT_ESTIMATOR__LAG": "0.1", "POSEDOT_ESTIMATOR__MAX_LAG": "0.05"},
+         "max_lag must be a number of seconds >= lag (0.1)"),
     ],
 )
 def test_bad_settings_stop_startup_with_their_name(env, message):

@@ -8,7 +8,8 @@ from hypothesis import strategies as st
 import posedot
 from posedot import quaternion as quat
 from posedot.smoother import MultiSmoother
-from posedot.smoother_settings import DEFAULT_SMOOTHING
+from posedot.smoother_adapt import SCALES
+from posedot.smoother_settings import DEFAULT_SMOOTHING, LAG_PER_SCALE, Smoothing
 from posedot.synthetic import jittered_times, truth
 
 from helpers import noisy
@@ -156,17 +157,17 @@ def test_no_estimate_uses_a_pose_more_than_lag_later_and_each_comes_out_then(smo
     t = jittered_times(600, 200.0, seed=8)
     tr = truth(t)
     p, q = noisy(tr, 3e-4, 0.2, seed=8)
-    lag = 0.05
-    ref = posedot.estimate(t, p, q, method="smoother", lag=lag, smoothing=smoothing)
+    lag = 0.05  # and max_lag = lag: the adaptive lag stays fixed too
+    ref = posedot.estimate(t, p, q, method="smoother", lag=lag, max_lag=lag, smoothing=smoothing)
     k = 300
     later = t > t[k] + lag
     p2, q2 = p.copy(), q.copy()
     p2[later] += 0.3  # a jump after the lag: pose k's estimate must not move
     q2[later] = quat.multiply(q2[later], quat.from_rotvec(np.array([0.5, 0.0, 0.0])))
-    moved = posedot.estimate(t, p2, q2, method="smoother", lag=lag, smoothing=smoothing)
+    moved = posedot.estimate(t, p2, q2, method="smoother", lag=lag, max_lag=lag, smoothing=smoothing)
     for f in BODY:
         assert np.array_equal(getattr(ref, f)[: k + 1], getattr(moved, f)[: k + 1]), f
-    s = posedot.StreamingEstimator(method="smoother", lag=lag, smoothing=smoothing)
+    s = posedot.StreamingEstimator(method="smoother", lag=lag, max_lag=lag, smoothing=smoothing)
     for i in range(len(t)):
         out = s.push(float(t[i]), p[i], q[i]).estimates
         assert all(t[i] > tk + lag for tk in out.t)  # emitted once a pose past its lag arrives...
@@ -196,6 +197,9 @@ def test_world_rotation_time_shift_and_signs_leave_the_body_frame_outputs(rotvec
     ({"method": "kalman"}, "method must be"),
     ({"method": "smoother", "window": 0.1}, "not window"),
     ({"lag": 0.05}, "apply to method='smoother'"),
+    ({"max_lag": 0.3}, "apply to method='smoother'"),
+    ({"method": "smoother", "lag": 0.1, "max_lag": 0.05}, r"max_lag must be a number of seconds >= lag \(0.1\)"),
+    ({"method": "smoother", "max_lag": float("nan")}, "max_lag must be"),
     ({"method": "smoother", "lag": -1}, "lag must be"),
     ({"method": "smoother", "smoothing": (0.01,)}, "two time scales"),
     ({"method": "smoother", "smoothing": (0.01, 0.0)}, "orientation must be a positive"),
@@ -277,6 +281,32 @@ def test_adaptive_time_scales_follow_slow_motion_and_keep_fast_motion_s():
             est = posedot.estimate(t, p, q, method="smoother", smoothing=smoothing)
             err[smoothing] = [float(np.sqrt(np.mean((getattr(est, k)[rows] - tr[k][rows]) ** 2))) for k in ("omega", "a")]
         assert all(a < better * f for a, f in zip(err["adaptive"], err[FIXED])), (speed, err)
+
+
+def test_each_level_s_lag_is_two_of_its_time_scales_within_lag_and_max_lag():
+    cfg = Smoothing.of(0.06, "adaptive", max_lag=0.3)
+    lags = np.array(cfg.lags())
+    assert lags[0] == 0.06 and lags[-1] == 0.3 and (np.diff(lags) >= 0).all()
+    free = (lags > 0.06) & (lags < 0.3)
+    assert free.any()
+    np.testing.assert_allclose(lags[free], LAG_PER_SCALE * 0.007 * np.array(SCALES)[free], rtol=1e-12)
+    assert Smoothing.of(0.06, FIXED).lags() == (0.06,) * len(SCALES)
+    assert Smoothing.of(0.06, "adaptive", mode="causal").lags() == (0.0,) * len(SCALES)  # causal stays the filter
+
+
+@pytest.mark.parametrize("max_lag", [None, 0.1, 0.06])  # here the level it settles at wants a lag of ~0.11 s
+def test_in_slow_motion_the_lag_grows_with_the_time_scales_and_never_past_max_lag(max_lag):
+    """Longer time scales average over more of the future, so the adaptive lag grows with them (slow motion: the
+    delay reaches the longest levels' lags); every estimate still comes out once a pose past its lag arrives."""
+    h = 1 / 285.7
+    t = jittered_times(2500, 285.7, jitter=0.05, seed=11)
+    tr = truth(t, speed=0.3)
+    p, q = noisy(tr, 2e-4, 0.05, seed=12)
+    s = posedot.StreamingEstimator(method="smoother", max_lag=max_lag)
+    delays = np.concatenate([t[i] - s.push(float(t[i]), p[i], q[i]).estimates.t for i in range(len(t))])
+    bound = 0.5 if max_lag is None else max_lag
+    assert len(delays) > 2000 and delays.max() <= bound + 1.1 * 1.05 * h  # at most one (jittered) step past it
+    assert np.median(delays[1500:]) > min(0.105, bound - 1.1 * h)  # it grew, to its bound where that is less
 
 
 def test_adaptive_causal_with_a_tiny_ring_equals_the_batch():

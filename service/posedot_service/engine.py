@@ -21,7 +21,7 @@ class Engines:
             e = self.settings
             if e.method == "smoother":
                 engine = MultiSmoother(max(8, bodies), e.lag, e.smoothing, mode=mode, ns=ns, max_gap=e.max_gap,
-                                       min_samples=e.min_samples)
+                                       min_samples=e.min_samples, max_lag=e.max_lag)
             else:
                 # solves on the worker's thread: numba's OpenMP pool spins between cycles on the cores zenoh's
                 # threads and the other processes need (frames offered at 450-600k poses/s: 301-443k/s received on

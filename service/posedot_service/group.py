@@ -40,6 +40,8 @@ def group_id(settings) -> str:
     parts = [i.key, i.frame_key, sorted(i.bodies), e.window, e.window_samples, sorted(e.modes)]
     if e.method != "window":  # the window method's ids stay as they were, so a rolling upgrade keeps its group
         parts += [e.method, e.lag, e.smoothing, e.max_gap, e.min_samples]
+        if e.max_lag is not None:  # (ids of smoother groups that do not set it stay as they were)
+            parts.append(e.max_lag)
     same = json.dumps(parts, default=str)
     return hashlib.blake2b(same.encode(), digest_size=6).hexdigest()
 

@@ -92,7 +92,8 @@ def _reestimate_method(method, window_text, settings: Settings) -> tuple:
     method = method or ("window" if window_text else e.method)
     if method == "smoother":
         own = e.method == "smoother"
-        return method, None, None, settle_time(e.smoothing if own else None, e.span("centered") if own else None)
+        return method, None, None, settle_time(e.smoothing if own else None, e.span("centered") if own else None,
+                                               e.max_lag if own else None)
     window, window_samples = (e.window, e.window_samples) if e.method == "window" else (0.1, None)
     if window_text:
         window_samples = None

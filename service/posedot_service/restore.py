@@ -125,6 +125,6 @@ def _first_full(pose_keys, est, ns: bool, settings):
     first pose, or for the smoother its settle time (its start fades, but never ends)."""
     if est.window_samples:
         return pose_keys[min(len(pose_keys) - 1, est.window_samples - 1)]
-    seconds = settle_time(settings.smoothing, est.window) if est.method == "smoother" else est.window
+    seconds = settle_time(settings.smoothing, est.window, settings.max_lag) if est.method == "smoother" else est.window
     span = seconds * (1e9 if ns else 1.0)
     return pose_keys[0] + (int(span) if ns else span)

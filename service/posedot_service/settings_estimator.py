@@ -7,9 +7,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, NonNegativeFloat, PositiveFloat, model_validator
 
-from posedot.smoother_settings import DEFAULT_LAG, MIN_SAMPLES
+from posedot.smoother_settings import DEFAULT_LAG, MIN_SAMPLES, Smoothing
 
-_SMOOTHER_ONLY = ("lag", "smoothing")
+_SMOOTHER_ONLY = ("lag", "max_lag", "smoothing")
 
 
 class _Section(BaseModel):
@@ -25,6 +25,7 @@ class EstimatorSettings(_Section):
     max_gap: PositiveFloat | None = None  # default: the window (0.1 s with window_samples); smoother: max(lag, 0.1 s)
     min_samples: int = Field(default=3, ge=3)  # smoother: 5 unless set, and at least 5
     lag: NonNegativeFloat | None = None  # smoother: seconds of poses after each that it uses (default 0.06)
+    max_lag: NonNegativeFloat | None = None  # smoother, adaptive: the lag grows with the time scales to this (0.5)
     # smoother: time scales of position, orientation (s), or "adaptive": from the defaults up, as the motion asks
     smoothing: tuple[PositiveFloat, PositiveFloat] | Literal["adaptive"] | None = None
 
@@ -32,11 +33,12 @@ class EstimatorSettings(_Section):
     def _one_method(self):
         if self.method == "smoother":
             if self.window is not None or self.window_samples is not None:
-                raise ValueError("method = \"smoother\" takes lag and smoothing, not window or window_samples")
+                raise ValueError("method = \"smoother\" takes lag, max_lag and smoothing, not window or window_samples")
             if "min_samples" not in self.model_fields_set:
                 self.min_samples = MIN_SAMPLES
             elif self.min_samples < MIN_SAMPLES:
                 raise ValueError(f"min_samples must be at least {MIN_SAMPLES} with the smoother, not {self.min_samples}")
+            Smoothing.of(self.lag, self.smoothing, self.max_gap, self.min_samples, max_lag=self.max_lag)  # as the engines will
             return self
         for name in _SMOOTHER_ONLY:
             if getattr(self, name) is not None:
@@ -52,7 +54,7 @@ class EstimatorSettings(_Section):
     def window_kwargs(self) -> dict:
         """The window (or the smoother's settings) as posedot's estimators take them."""
         if self.method == "smoother":
-            return {"method": "smoother", "lag": self.lag, "smoothing": self.smoothing}
+            return {"method": "smoother", "lag": self.lag, "max_lag": self.max_lag, "smoothing": self.smoothing}
         return {"window": self.window, "window_samples": self.window_samples}
 
     def span(self, mode: str) -> float:

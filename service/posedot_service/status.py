@@ -93,6 +93,7 @@ def status_reply(service, since: float | None = None, lock_timeout: float | None
             "frame_output": str(frame_pub.key_expr) if frame_pub is not None else None,
             "method": s.estimator.method,
             "lag": s.estimator.lag,
+            "max_lag": s.estimator.max_lag,
             "smoothing": s.estimator.smoothing,
             "window": s.estimator.window,
             "window_samples": s.estimator.window_samples,

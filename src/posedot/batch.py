@@ -114,6 +114,7 @@ def estimate(
     method: str = "window",
     lag: float | None = None,
     smoothing: tuple[float, float] | str | None = None,
+    max_lag: float | None = None,
 ) -> Estimates:
     """Estimate body-frame velocities and accelerations for every pose.
 
@@ -135,8 +136,8 @@ def estimate(
        smoother (posedot.smoother) whose estimate of pose i uses the samples
        up to t_i + lag (default 0.06 s; causal mode: lag 0, the filter alone);
        smoothing: "adaptive" (the default, None too: time scales from 0.012,
-       0.007 s up to 11x, following the motion) or fixed (T_position,
-       T_orientation) s. It takes no window; max_gap defaults to max(lag, 0.1 s)
+       0.007 s up to 32x, following the motion; the lag grows with them, to
+       max_lag, default 0.5 s) or fixed (T_position, T_orientation) s. It takes no window; max_gap defaults to max(lag, 0.1 s)
        and min_samples to 5 (a cubic per axis, and one more
        for the noise scale).
 
@@ -145,10 +146,10 @@ def estimate(
     from .smoother import smooth
     from .smoother_settings import check_method
 
-    check_method(method, window, window_samples, lag, smoothing)
+    check_method(method, window, window_samples, lag, smoothing, max_lag)
     if method == "smoother":
         return smooth(t, p, q, mode, lag=lag, smoothing=smoothing, quat_order=quat_order, max_gap=max_gap,
-                      min_samples=min_samples, valid=valid)
+                      min_samples=min_samples, valid=valid, max_lag=max_lag)
     win = Window.of(window, mode, max_gap, 3 if min_samples is None else min_samples, window_samples)
     keys, p, q, present = check_arrays(t, p, q, quat_order, valid)
     n = len(keys)

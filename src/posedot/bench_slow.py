@@ -21,6 +21,7 @@ SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0)
 WINDOWS = (0.02, 0.03, 0.05, 0.1, 0.2, 0.3)
 KNOTS_HZ = 120.0  # BROAD's cameras
 EDGE = 0.3  # s left out at each end
+SETTLED = 1.0  # s from the start after which the adaptive smoother has climbed to its level (also scored from there)
 MIN_REST = 5.0  # s: a rest phase shorter than this leaves too few poses for the 0.3 s windows and the edges
 
 
@@ -56,8 +57,8 @@ def slow_trial(t, p_noise, q_noise, speed):
     return lerp(at["p"]) + p_noise, quat.multiply(q_noise, q), truth(t, speed)
 
 
-def _rms(est, ref, key, t):
-    use = est.valid & (t > t[0] + EDGE) & (t < t[-1] - EDGE)
+def _rms(est, ref, key, t, start=EDGE):
+    use = est.valid & (t > t[0] + start) & (t < t[-1] - EDGE)
     return float(np.sqrt(np.mean((getattr(est, key)[use] - ref[key][use]) ** 2)))
 
 
@@ -70,7 +71,9 @@ def run(path) -> list[dict]:
         runs["fixed"] = estimate(t, p, q, method="smoother", smoothing=DEFAULT_SMOOTHING)  # the smoother at 0.012, 0.007 s
         runs["adaptive"] = estimate(t, p, q, method="smoother")
         err = {k: (_rms(e, ref, "omega", t), _rms(e, ref, "a_world", t)) for k, e in runs.items()}
-        rows.append({"speed": speed, "omega_rms": float(np.sqrt(np.mean(ref["omega"] ** 2))), "errors": err})
+        settled = {k: (_rms(e, ref, "omega", t, SETTLED), _rms(e, ref, "a_world", t, SETTLED)) for k, e in runs.items()}
+        rows.append({"speed": speed, "omega_rms": float(np.sqrt(np.mean(ref["omega"] ** 2))), "errors": err,
+                     "settled": settled})
     return rows
 
 
@@ -95,5 +98,10 @@ def main(args) -> int:
             for k in ("fixed", "adaptive"):  # the smoother at fixed time scales, and adaptive (its default)
                 w, a = err[k]
                 line += f"; {k} ω {w:.4f} ({w / windows[best_w][0]:.2f}x), a {a:.3f} ({a / windows[best_a][1]:.2f}x)"
-            print(line)
+            settled = r["settled"]
+            sw = min(v[0] for k, v in settled.items() if k.startswith("window"))
+            sa = min(v[1] for k, v in settled.items() if k.startswith("window"))
+            w, a = settled["adaptive"]
+            print(line + f"; from {SETTLED:g} s on (its climb left out, as from every method): adaptive ω {w:.4f} "
+                         f"({w / sw:.2f}x the best window's {sw:.4f}), a {a:.3f} ({a / sa:.2f}x)")
     return 0

@@ -96,7 +96,7 @@ def _add_time_alignment(p, what: str) -> None:
 
 
 def _add_method_args(p, several: bool = False) -> None:
-    """--method and the smoother's --lag and --smoothing."""
+    """--method and the smoother's --lag, --max-lag and --smoothing."""
     if several:
         p.add_argument("--method", type=_methods, default=["window"], metavar="window,smoother",
                        help="the methods to compare: the paper's window (one row per --window) and/or the smoother")
@@ -104,8 +104,10 @@ def _add_method_args(p, several: bool = False) -> None:
         p.add_argument("--method", choices=("window", "smoother"), default="window",
                        help="the paper's sliding window (default) or the fixed-lag smoother")
     p.add_argument("--lag", type=_non_negative, metavar="S", help="smoother: seconds of poses after each one that it uses (default 0.06)")
+    p.add_argument("--max-lag", type=_non_negative, metavar="S",
+                   help="smoother, adaptive: the longest its lag grows to with the time scales (default 0.5; --lag: fixed)")
     p.add_argument("--smoothing", type=_smoothing, metavar="TP,TO|adaptive",
-                   help="smoother: adaptive (default: time scales from 0.012,0.007 s up to 11x, following the motion), "
+                   help="smoother: adaptive (default: time scales from 0.012,0.007 s up to 32x, following the motion), "
                         "or fixed time scales of position and orientation, s")
 
 

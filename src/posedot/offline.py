@@ -159,15 +159,23 @@ def _file_columns(path) -> set[str]:
 
 
 def method_settings(args, method: str, window) -> dict:
-    """estimate()'s keywords for a method; --lag and --smoothing belong to the smoother alone."""
+    """estimate()'s keywords for a method; --lag, --max-lag and --smoothing belong to the smoother alone."""
     window_samples = getattr(args, "window_samples", None)
     if method == "smoother":
         if window is not None or window_samples is not None:
-            raise CommandError("--method smoother takes --lag and --smoothing, not --window or --window-samples")
-        return {"method": "smoother", "lag": args.lag, "smoothing": args.smoothing}
-    if args.lag is not None or args.smoothing is not None:
-        raise CommandError("--lag and --smoothing apply to --method smoother")
+            raise CommandError("--method smoother takes --lag, --max-lag and --smoothing, not --window or --window-samples")
+        return _smoother_settings(args)
+    if _smoother_args(args):
+        raise CommandError("--lag, --max-lag and --smoothing apply to --method smoother")
     return {"window": window, "window_samples": window_samples}
+
+
+def _smoother_args(args) -> bool:
+    return args.lag is not None or args.max_lag is not None or args.smoothing is not None
+
+
+def _smoother_settings(args) -> dict:
+    return {"method": "smoother", "lag": args.lag, "max_lag": args.max_lag, "smoothing": args.smoothing}
 
 
 def _lag(args, what: str, secs, est, ours, theirs) -> float:
@@ -196,11 +204,11 @@ def cmd_compare(args) -> int:
     accel = np.stack([table.extra[c][kept] for c in accel_columns], axis=1) if accel_columns else None
     secs = seconds(t)
     rows, offsets = [], {}
-    if "smoother" not in args.method and (args.lag is not None or args.smoothing is not None):
-        raise CommandError("--lag and --smoothing apply to --method smoother")
+    if "smoother" not in args.method and _smoother_args(args):
+        raise CommandError("--lag, --max-lag and --smoothing apply to --method smoother")
     runs = [(f"{w:g}", {"window": w}) for w in args.window] if "window" in args.method else []
     if "smoother" in args.method:
-        runs.append(("smoother", {"method": "smoother", "lag": args.lag, "smoothing": args.smoothing}))
+        runs.append(("smoother", _smoother_settings(args)))
     for w, settings in runs:
         try:
             est = estimate(t, p, q, mode=args.mode, valid=present, **settings)

@@ -161,4 +161,4 @@ class OneBodySmoother(_OnePose, MultiSmoother):
         """As OneBodyWindow's, in the order of the SH_ indices."""
         cfg = self.settings
         return ((cap, cfg.min_samples), (1e-9 if self.ns else 1.0, self._rel, cfg.position, cfg.orientation, TAU,
-                                         QUAT_NORM_TOLERANCE), (span(cfg.lag, self.ns), span(cfg.max_gap, self.ns), self._res))
+                                         QUAT_NORM_TOLERANCE), (span(cfg.max_gap, self.ns), self._res, *self._lags))

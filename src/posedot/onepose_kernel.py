@@ -22,7 +22,7 @@ from .layout import N_FEATURES
 from .rowview import N_COL, P_COL, Q_COL, ROW, T_COL
 from .smoother import _push as _smoother_push
 from .smoother_kernel import C_WIDTH as _C_WIDTH
-from .smoother_kernel import N_RING, N_SLOT_F, N_SLOT_I, N_WORK
+from .smoother_kernel import LEVELS, N_RING, N_SLOT_F, N_SLOT_I, N_WORK
 from .smoother_model import N
 from .solve import solve_windows
 from .window_stream import N_STATE as _N_STATE
@@ -32,7 +32,8 @@ from .window_stream import _push as _window_push
 (WH_CAP, WH_BACK_N, WH_FWD_N, WH_NARROW_N, WH_REANCHOR_N, WH_CENTERED, WH_MIN_SAMPLES,
  WH_UNIT, WH_REL, WH_H, WH_TOL,
  WH_BACK, WH_FWD, WH_RES, WH_GAP, WH_REANCHOR_AFTER, WH_END) = range(17)
-SH_CAP, SH_MIN_N, SH_UNIT, SH_REL, SH_TP, SH_TO, SH_TAU, SH_TOL, SH_LAG, SH_GAP, SH_RES, SH_END = range(12)
+SH_CAP, SH_MIN_N, SH_UNIT, SH_REL, SH_TP, SH_TO, SH_TAU, SH_TOL, SH_GAP, SH_RES, SH_LAGS = range(11)
+SH_END = SH_LAGS + LEVELS  # the lag at each level (Smoothing.lags)
 
 # scratch columns after a result row: the window sums and the target's local time (window method), the slot of
 # each estimate (always 0). One push fills at most cap + 1 rows (a gap closing every buffered pose, then the
@@ -174,7 +175,7 @@ def _smoother_one(key, px, py, pz, qw, qx, qy, qz, o, arena, arena_k):
     t1, p1, q1 = _pose_in(key, px, py, pz, qw, qx, qy, qz, rows, okeys)
     end = cap + 1
     o, done = _smoother_push(ints[0:1], t1, p1, q1, ints[2:3], 0, ring, rkeys, slot_f, slot_i, ctab, last_key,
-                             has_last, arena[SH_UNIT], arena_k[SH_LAG], arena_k[SH_GAP], arena[SH_REL], arena_k[SH_RES],
+                             has_last, arena[SH_UNIT], arena_k[SH_LAGS:SH_END], arena_k[SH_GAP], arena[SH_REL], arena_k[SH_RES],
                              arena[SH_TP], arena[SH_TO], arena[SH_TAU], words[SH_MIN_N], arena[SH_TOL], False,
                              ints[1:2], rows[:end, _SLOT], okeys[:end], rows[:end, N_COL], rows[:end, :N_COL], o, work)
     return o if done else -1 - o

@@ -17,7 +17,27 @@ from .regression import N_OUT, OUT_VALID
 from .samples import sample_problem
 from .smoother_adapt import adapt, start_scouts
 from .smoother_back import estimate_row
-from .smoother_kernel import C_WIDTH, HORIZON, I_ADAPT, I_C_LEN, I_END, I_NEXT, I_OPEN, I_SEG, LEVELS, N_RING, N_SLOT_F, N_SLOT_I, N_WORK, RAW, S_HREF, S_T, forward, start_segment
+from .smoother_kernel import (
+    C_WIDTH,
+    HORIZON,
+    I_ADAPT,
+    I_C_LEN,
+    I_END,
+    I_LEVEL,
+    I_NEXT,
+    I_OPEN,
+    I_SEG,
+    LEVELS,
+    N_RING,
+    N_SLOT_F,
+    N_SLOT_I,
+    N_WORK,
+    RAW,
+    S_HREF,
+    S_T,
+    forward,
+    start_segment,
+)
 from .smoother_model import N
 from .smoother_settings import TAU, Smoothing
 from .timebase import beyond, edge_resolution, span
@@ -47,9 +67,10 @@ def _close(b, ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key, o_n
 
 @hot
 def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, last_key, has_last,
-          unit, lag, gap, rel, res, tp, to, tau, min_n, tol, flush_all, codes, o_slot, o_key, o_n, o_rows, o, work):
+          unit, lags, gap, rel, res, tp, to, tau, min_n, tol, flush_all, codes, o_slot, o_key, o_n, o_rows, o, work):
     """Samples first.. in order, estimates into the outputs from row o on; returns (the next output row, the first
-    sample not done: a full ring to grow). has_last: the slot has a last time (which the next must pass)."""
+    sample not done: a full ring to grow). has_last: the slot has a last time (which the next must pass). lags: the
+    lag at each level of time scales, in the keys' type (Smoothing.lags)."""
     cap = ring.shape[1]
     args = (ring, rkeys, slot_f, slot_i, ctab, min_n, work, o_slot, o_key, o_n, o_rows)
     if flush_all:
@@ -66,6 +87,7 @@ def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, la
             o = _close(b, *args, o)
             if not valid[s]:
                 continue
+        lag = lags[slot_i[b, I_LEVEL]]  # the slot's lag before this pose's switch, if any
         while slot_i[b, I_NEXT] < slot_i[b, I_END] and beyond(key, rkeys[b, slot_i[b, I_NEXT] % cap], lag, rel, res):
             o = _emit_next(b, *args, o)
         if slot_i[b, I_END] - slot_i[b, I_NEXT] == cap:
@@ -94,6 +116,7 @@ def _push(slots, keys, p, q, valid, first, ring, rkeys, slot_f, slot_i, ctab, la
         slot_i[b, I_END] = j + 1
         if slot_i[b, I_ADAPT] and j > slot_i[b, I_SEG]:
             adapt(b, j, q[s], h, slot_f[b, S_HREF] if slot_f[b, S_HREF] > 0 else h, ring, slot_f, slot_i, tp, to, work)
+        lag = lags[slot_i[b, I_LEVEL]]
         while slot_i[b, I_NEXT] < slot_i[b, I_END] and not beyond(rkeys[b, slot_i[b, I_NEXT] % cap] + lag, key, 0, rel, res):
             o = _emit_next(b, *args, o)
     return o, len(slots)
@@ -107,8 +130,9 @@ class MultiSmoother:
     """
 
     def __init__(self, slots: int, lag=None, smoothing=None, *, mode: str = "centered", ns: bool = False,
-                 quat_order: str = "wxyz", max_gap=None, min_samples: int | None = None, capacity: int = 64):
-        cfg = Smoothing.of(lag, smoothing, max_gap, min_samples, mode)
+                 quat_order: str = "wxyz", max_gap=None, min_samples: int | None = None, capacity: int = 64,
+                 max_lag=None):
+        cfg = Smoothing.of(lag, smoothing, max_gap, min_samples, mode, max_lag)
         check_quat_order(quat_order)
         self.settings, self.ns, self.quat_order = cfg, ns, quat_order
         self.lag, self.max_gap, self.min_samples = cfg.lag, cfg.max_gap, cfg.min_samples
@@ -126,6 +150,7 @@ class MultiSmoother:
         self._has_last = np.zeros(slots, np.bool_)
         self._work = np.zeros((N_WORK, N, N))
         self._slot_i[:, I_ADAPT] = LEVELS if cfg.adaptive else 0
+        self._lags = np.array([span(lag, ns) for lag in cfg.lags()], self._kd)
 
     @property
     def slots(self) -> int:
@@ -185,7 +210,7 @@ class MultiSmoother:
         cfg, first = self.settings, 0
         while True:
             o, first = _push(slots, t, p, q, valid, first, self._ring, self._rkeys, self._slot_f, self._slot_i, self._ctab,
-                             self._last_key, self._has_last, 1e-9 if self.ns else 1.0, span(cfg.lag, self.ns),
+                             self._last_key, self._has_last, 1e-9 if self.ns else 1.0, self._lags,
                              span(cfg.max_gap, self.ns), self._rel, self._res, cfg.position, cfg.orientation, TAU,
                              cfg.min_samples, QUAT_NORM_TOLERANCE, flush_all, codes, *out, o, self._work)
             if first >= len(slots):
@@ -209,7 +234,7 @@ class MultiSmoother:
 
 
 def smooth(t, p, q, mode="centered", *, lag=None, smoothing=None, quat_order="wxyz", max_gap=None, min_samples=None,
-           valid=None):
+           valid=None, max_lag=None):
     """posedot.estimate(..., method="smoother"): every pose of one body through the streaming kernel, then a flush."""
     from .batch import Estimates
     from .timebase import is_ns
@@ -217,7 +242,7 @@ def smooth(t, p, q, mode="centered", *, lag=None, smoothing=None, quat_order="wx
 
     keys, p, q, present = check_arrays(t, p, q, quat_order, valid)
     engine = MultiSmoother(1, lag, smoothing, mode=mode, ns=is_ns(keys), max_gap=max_gap, min_samples=min_samples,
-                           capacity=64)
+                           capacity=64, max_lag=max_lag)
     n = len(keys)
     everywhere = bool(present.all())
     p_in = p if everywhere else np.where(present[:, None], p, 0.0)

@@ -46,7 +46,7 @@ PF, QF, OF, NU, DP, DO, GP, KG, CF, HH, LAM, SF, RAW, N_RING = _blocks(
 # per-slot float state: P_f and C_f of both chains, the scales' sums, σ² cached, the covariance's step, the frozen
 # gains G, C_f, K and S, the reference step and the steps' running mean, the frozen pass's newer sum (N×3 each),
 # the time scales in use (position, orientation), the adaptive bandwidth's scouts (smoother_adapt) and their step
-LEVELS = 8  # adaptive: time scales base · LEVEL_STEP^i, i < LEVELS
+LEVELS = 11  # adaptive: time scales base · LEVEL_STEP^i, i < LEVELS (to 32×: slow motion wants ~16-32×)
 HORIZON = 3  # adaptive: samples ahead a scout predicts (past the 120 Hz knots of interpolated mocap)
 SC_X, SC_D, SC_CRIT, SC_PRED, SC_W = _blocks(3 * (N - 1), 3, 1, 3 * HORIZON)
 # adaptive: each level's steady state per chain (P_f, C_f, G, K, S), for the step S_LVH, made S_LVAGE poses ago

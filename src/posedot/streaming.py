@@ -58,9 +58,10 @@ class StreamingEstimator:
     accumulates: O(window) once per window, O(1) amortised per pose. The
     state is a one-body `MultiStreamingEstimator`.
 
-    method="smoother" (with lag and smoothing, as in estimate) runs the
-    fixed-lag smoother instead: pose i's estimate is emitted once a pose more
-    than lag later arrives (at once in causal mode), or at a gap, or at flush.
+    method="smoother" (with lag, max_lag and smoothing, as in estimate) runs
+    the fixed-lag smoother instead: pose i's estimate is emitted once a pose
+    more than its lag later arrives (at once in causal mode), or at a gap, or
+    at flush.
     """
 
     def __init__(
@@ -75,18 +76,19 @@ class StreamingEstimator:
         method: str = "window",
         lag: float | None = None,
         smoothing: tuple[float, float] | str | None = None,
+        max_lag: float | None = None,
     ):
         check_quat_order(quat_order)
-        check_method(method, window, window_samples, lag, smoothing)
+        check_method(method, window, window_samples, lag, smoothing, max_lag)
         self.method = method
         if method == "smoother":
-            cfg = Smoothing.of(lag, smoothing, max_gap, min_samples, mode)
+            cfg = Smoothing.of(lag, smoothing, max_gap, min_samples, mode, max_lag)
             self.window, self.window_samples, self.max_gap, min_samples = cfg.lag, 0, cfg.max_gap, cfg.min_samples
         else:
             win = Window.of(window, mode, max_gap, 3 if min_samples is None else min_samples, window_samples)
             self.window, self.window_samples, self.max_gap = win.seconds, win.samples, win.max_gap
             min_samples = win.min_samples
-        self.lag, self.smoothing = lag, smoothing
+        self.lag, self.smoothing, self.max_lag = lag, smoothing, max_lag
         self.mode = mode
         self.quat_order = quat_order
         self._xyzw = quat_order == "xyzw"
@@ -166,7 +168,7 @@ class StreamingEstimator:
     def _engine_for(self, ns: bool):
         if self._engine is None and self.method == "smoother":
             self._ns = ns
-            self._engine = OneBodySmoother(lag=self.lag, smoothing=self.smoothing, mode=self.mode, ns=ns,
+            self._engine = OneBodySmoother(lag=self.lag, smoothing=self.smoothing, max_lag=self.max_lag, mode=self.mode, ns=ns,
                                            quat_order=self.quat_order, max_gap=self.max_gap, min_samples=self.min_samples)
         if self._engine is None:
             self._ns = ns
