@@ -62,6 +62,17 @@ def _rms(est, ref, key, t, start=EDGE):
     return float(np.sqrt(np.mean((getattr(est, key)[use] - ref[key][use]) ** 2)))
 
 
+def _errors(runs, ref, t, start) -> dict:
+    """Each run's (ω, a_world) RMS error over the rows from start s on."""
+    return {k: (_rms(e, ref, "omega", t, start), _rms(e, ref, "a_world", t, start)) for k, e in runs.items()}
+
+
+def _best_windows(err) -> tuple[str, str]:
+    """The windows with the least ω and the least a_world error."""
+    windows = [k for k in err if k.startswith("window")]
+    return min(windows, key=lambda k: err[k][0]), min(windows, key=lambda k: err[k][1])
+
+
 def run(path) -> list[dict]:
     t, p_noise, q_noise = rest_noise(path)
     rows = []
@@ -70,10 +81,8 @@ def run(path) -> list[dict]:
         runs = {f"window {w:g}": estimate(t, p, q, window=w) for w in WINDOWS}
         runs["fixed"] = estimate(t, p, q, method="smoother", smoothing=DEFAULT_SMOOTHING)  # the smoother at 0.012, 0.007 s
         runs["adaptive"] = estimate(t, p, q, method="smoother")
-        err = {k: (_rms(e, ref, "omega", t), _rms(e, ref, "a_world", t)) for k, e in runs.items()}
-        settled = {k: (_rms(e, ref, "omega", t, SETTLED), _rms(e, ref, "a_world", t, SETTLED)) for k, e in runs.items()}
-        rows.append({"speed": speed, "omega_rms": float(np.sqrt(np.mean(ref["omega"] ** 2))), "errors": err,
-                     "settled": settled})
+        rows.append({"speed": speed, "omega_rms": float(np.sqrt(np.mean(ref["omega"] ** 2))),
+                     "errors": _errors(runs, ref, t, EDGE), "settled": _errors(runs, ref, t, SETTLED)})
     return rows
 
 
@@ -90,17 +99,15 @@ def main(args) -> int:
         print(f"{path}: slow trials from its rest-phase noise; RMS error against the exact motion, ω rad/s and a_world m/s²")
         for r in rows:
             err = r["errors"]
-            windows = {k: v for k, v in err.items() if k.startswith("window")}
-            best_w = min(windows, key=lambda k: windows[k][0])
-            best_a = min(windows, key=lambda k: windows[k][1])
-            line = f"  speed {r['speed']:>4g} (|ω| RMS {r['omega_rms']:.2f}): best window ω {windows[best_w][0]:.4f} ({best_w[7:]} s), " \
-                   f"a {windows[best_a][1]:.3f} ({best_a[7:]} s)"
+            best_w, best_a = _best_windows(err)
+            line = f"  speed {r['speed']:>4g} (|ω| RMS {r['omega_rms']:.2f}): best window ω {err[best_w][0]:.4f} ({best_w[7:]} s), " \
+                   f"a {err[best_a][1]:.3f} ({best_a[7:]} s)"
             for k in ("fixed", "adaptive"):  # the smoother at fixed time scales, and adaptive (its default)
                 w, a = err[k]
-                line += f"; {k} ω {w:.4f} ({w / windows[best_w][0]:.2f}x), a {a:.3f} ({a / windows[best_a][1]:.2f}x)"
+                line += f"; {k} ω {w:.4f} ({w / err[best_w][0]:.2f}x), a {a:.3f} ({a / err[best_a][1]:.2f}x)"
             settled = r["settled"]
-            sw = min(v[0] for k, v in settled.items() if k.startswith("window"))
-            sa = min(v[1] for k, v in settled.items() if k.startswith("window"))
+            settled_w, settled_a = _best_windows(settled)
+            sw, sa = settled[settled_w][0], settled[settled_a][1]
             w, a = settled["adaptive"]
             print(line + f"; from {SETTLED:g} s on (its climb left out, as from every method): adaptive ω {w:.4f} "
                          f"({w / sw:.2f}x the best window's {sw:.4f}), a {a:.3f} ({a / sa:.2f}x)")

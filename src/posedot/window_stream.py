@@ -37,24 +37,28 @@ def _accumulate(kb, unit, xb, j, anchor_key, ax, inv_h, w, out):
 
 
 @njit(cache=True, forceinline=True)
+def _resum(Wb, lo, hi, kb, unit, xb, ak, ax, inv_h):
+    """Wb = the sums of samples [lo, hi) about (ak, ax), exactly: from zero."""
+    for f in range(N_FEATURES):
+        Wb[f] = 0.0
+    for j in range(lo, hi):
+        _accumulate(kb, unit, xb, j, ak, ax, inv_h, 1.0, Wb)
+
+
+@njit(cache=True, forceinline=True)
 def _move(b, lo, hi, keys, x, W, st, anchor_key, anchor_x, unit, inv_h):
     """Slot b's running window to [lo, hi); both bounds only move forward."""
-    Wb = W[b]
-    if lo >= st[b, _WHI]:  # no sample in common: start empty (exactly)
-        for f in range(N_FEATURES):
-            Wb[f] = 0.0
-        st[b, _WLO] = st[b, _WHI] = lo
-    kb, xb, ak, ax = keys[b], x[b], anchor_key[b], anchor_x[b]
-    for j in range(st[b, _WHI], hi):
-        _accumulate(kb, unit, xb, j, ak, ax, inv_h, 1.0, Wb)
-    xx, yy, zz = Wb[SQUARES[0]], Wb[SQUARES[1]], Wb[SQUARES[2]]
-    for j in range(st[b, _WLO], lo):
-        _accumulate(kb, unit, xb, j, ak, ax, inv_h, -1.0, Wb)
-    if st[b, _WLO] < lo and cancelled(Wb, xx, yy, zz):  # what left took the rest's digits: sum it again
-        for f in range(N_FEATURES):
-            Wb[f] = 0.0
-        for j in range(lo, hi):
+    Wb, kb, xb, ak, ax = W[b], keys[b], x[b], anchor_key[b], anchor_x[b]
+    if lo >= st[b, _WHI]:  # no sample in common
+        _resum(Wb, lo, hi, kb, unit, xb, ak, ax, inv_h)
+    else:
+        for j in range(st[b, _WHI], hi):
             _accumulate(kb, unit, xb, j, ak, ax, inv_h, 1.0, Wb)
+        xx, yy, zz = Wb[SQUARES[0]], Wb[SQUARES[1]], Wb[SQUARES[2]]
+        for j in range(st[b, _WLO], lo):
+            _accumulate(kb, unit, xb, j, ak, ax, inv_h, -1.0, Wb)
+        if st[b, _WLO] < lo and cancelled(Wb, xx, yy, zz):  # what left took the rest's digits
+            _resum(Wb, lo, hi, kb, unit, xb, ak, ax, inv_h)
     st[b, _WLO] = lo
     st[b, _WHI] = hi
 
@@ -136,10 +140,7 @@ def _reanchor(b, j, keys, x, W, st, anchor_key, anchor_x, unit, inv_h):
     for c in range(7):
         anchor_x[b, c] = x[b, j, c]
     st[b, _HAS_ANCHOR] = 1
-    for f in range(N_FEATURES):
-        W[b, f] = 0.0
-    for s in range(st[b, _WLO], st[b, _WHI]):
-        _accumulate(keys[b], unit, x[b], s, anchor_key[b], anchor_x[b], inv_h, 1.0, W[b])
+    _resum(W[b], st[b, _WLO], st[b, _WHI], keys[b], unit, x[b], anchor_key[b], anchor_x[b], inv_h)
 
 
 @njit(cache=True, forceinline=True)
