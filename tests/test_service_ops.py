@@ -209,7 +209,8 @@ def test_a_cold_start_answers_status_at_once_and_estimates_what_arrives_while_wa
             return replies[0]["health"] if replies else None
 
         first = wait_for(health, timeout=30, what="a first @status")
-        assert time.monotonic() - start < 2.0 and first == "warming"
+        # answered before the kernels compiled (minutes cold); the bound is loose for a loaded machine's imports
+        assert time.monotonic() - start < 10.0 and first == "warming"
         t, p, q = _poses(100)
         for i in range(len(t)):  # while the kernels compile
             client.put("mocap/cold/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP,
@@ -221,9 +222,52 @@ def test_a_cold_start_answers_status_at_once_and_estimates_what_arrives_while_wa
         assert [m["t"] for m in out.messages("cold")] == t.tolist()
         np.testing.assert_allclose([m["v"] for m in out.messages("cold")], ref.v, rtol=0, atol=1e-9)
     finally:
-        proc.terminate()
-        proc.wait(timeout=60)
+        stop_or_kill(proc)
         client.close()
+
+
+def test_a_stop_while_warming_exits_at_once_and_says_what_it_did_not_estimate(tmp_path):
+    """SIGTERM while the kernels compile (a container stopped early): exit 0 within seconds, not after the compile."""
+    import json
+    import signal
+
+    listen = free_port()
+    client = zenoh.open(config(listen=endpoint(listen)))
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "POSEDOT_INSTANCE": "early", "POSEDOT_ESTIMATOR__MODES": '["causal"]'}
+    proc = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(free_port()), "--connect", endpoint(listen)],
+                            env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        def status():
+            replies = [json.loads(r.ok.payload.to_string()) for r in client.get("posedot/@status", timeout=0.2) if r.ok]
+            return replies[0] if replies else None
+
+        assert wait_for(status, timeout=30, what="a first @status")["health"] == "warming"
+        t, p, q = _poses(10)
+        for i in range(len(t)):
+            client.put("mocap/early/pose", msgpack.packb({"t": float(t[i]), "p": p[i].tolist(), "q": q[i].tolist()}), encoding=MP,
+                       congestion_control=zenoh.CongestionControl.BLOCK)
+        queued = wait_for(lambda: (st := status()) and st["queue"]["depth"] == len(t) and st, timeout=10, what="the poses queued")
+        assert queued["health"] == "warming"
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)  # a cold compile takes minutes
+        assert proc.returncode == 0, err
+        assert f"stopped while warming up: {len(t)} queued samples not estimated" in err, err
+    finally:
+        stop_or_kill(proc)
+        client.close()
+
+
+def stop_or_kill(proc: subprocess.Popen) -> None:
+    """Terminates a service; one that will not stop is killed, or it would load every later test."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise
 
 
 def test_a_client_of_a_router_waits_for_it_instead_of_exiting():

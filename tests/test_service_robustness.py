@@ -1,5 +1,7 @@
 """The service under hostile input, key floods, slow subscribers, costly queries and dying threads, on real sessions."""
 
+import json
+import os
 import subprocess
 import sys
 import threading
@@ -13,6 +15,7 @@ from posedot_service.disk import DiskHistory
 
 from zenoh_helpers import Collector, config, endpoint, free_port, get, settle, wait_for
 
+HERE = os.path.dirname(os.path.abspath(__file__))
 MP = zenoh.Encoding("application/msgpack")
 JS = zenoh.Encoding.APPLICATION_JSON
 GOOD = {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}
@@ -114,38 +117,38 @@ def quiet_for(seconds: float, got: list) -> bool:
 
 
 def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
-    """A subscriber taking 20 ms a sample on posedot/**, and re-estimates of huge windows, beside a normal subscriber."""
+    """A subscriber taking 20 ms a sample on posedot/**, and re-estimates of huge windows, beside a normal subscriber.
+
+    Both run in a process of their own (tests/slow_peer.py), as they would in a lab: in this one their
+    blocked callbacks would hold zenoh's receiving threads, which every session of a process shares.
+    """
     service, client = lab({"ESTIMATOR__MODES": '["causal"]', "HISTORY__MAX_REESTIMATE_WINDOW": "5", "OUTPUT__CONGESTION_CONTROL": "drop"})
-    slow_session, normal_session, query_session = (zenoh.open(config(connect=service.test_endpoint)) for _ in range(3))
-    stop, catch_up = threading.Event(), threading.Event()
-    slow_got = []  # (key, seq, t) of each state the slow subscriber took
-    slow_sub = slow_session.declare_subscriber("posedot/**", zenoh.handlers.FifoChannel(16))
+    normal_session, query_session = (zenoh.open(config(connect=service.test_endpoint)) for _ in range(2))
+    peer = subprocess.Popen([sys.executable, os.path.join(HERE, "slow_peer.py"), service.test_endpoint],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    slow_got, replies = [], []  # (key, seq, t) of each state the slow subscriber took; (states, error) of each costly query
+    ready = threading.Event()
 
-    def slow():
-        while not stop.is_set():
-            sample = slow_sub.handler.try_recv()
-            if sample is None:
-                time.sleep(0.001)
-                continue
-            msg = msgpack.unpackb(sample.payload.to_bytes())
-            slow_got.append((str(sample.key_expr), msg["seq"], msg["t"]))
-            if not catch_up.is_set():
-                time.sleep(0.02)
+    def read_peer():
+        for line in peer.stdout:
+            got = json.loads(line)
+            if got == "ready":
+                ready.set()
+            elif got[0] == "reply":
+                replies.append((got[1], got[2]))
+            else:
+                slow_got.append(tuple(got))
 
-    replies = []
+    def tell_peer(command: str) -> None:
+        peer.stdin.write(command + "\n")
+        peer.stdin.flush()
 
-    def heavy_queries():
-        while not stop.is_set():
-            ok, err = get(query_session, "posedot/*/estimate?window=5;limit=5000", timeout=30)
-            replies.append((len(ok), err[:1]))
-
+    reader = threading.Thread(target=read_peer, daemon=True)
+    reader.start()
     normal = Collector(normal_session, "posedot/norm/state")
-    threads = [threading.Thread(target=slow, daemon=True), threading.Thread(target=heavy_queries, daemon=True)]
     try:
         settle(normal_session)
-        settle(slow_session)
-        for th in threads:
-            th.start()
+        assert ready.wait(30), "the slow peer did not start"
         t, p, q = _poses(n=2400, rate=300.0)  # 8 s of 30 bodies: ~40 MB of states, past what loopback buffers hold
         status_times = []
         start = time.monotonic()
@@ -167,11 +170,11 @@ def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
         assert status["counters"].get("dropped_queue", 0) == 0 and status["health"] == "ok"
         assert max(status_times) < 1.0, status_times
         assert sum(b["estimated"] for b in status["bodies"].values()) == total
-        assert replies and all(not err for _, err in replies), replies[:3]
+        assert replies and all(err is None for _, err in replies), replies[:3]
         assert len(slow_got) < len(BODIES) * len(t)  # the slow link was behind: it did not get everything in time
         assert [m["seq"] for m in normal.messages("norm")] == list(range(len(normal.messages("norm"))))
         # once it catches up, the slow link sees its gaps by seq (at the next state) and fetches them from the history
-        catch_up.set()
+        tell_peer("catch-up")
         wait_for(lambda: quiet_for(1.0, slow_got), timeout=60, what="the slow subscriber drained")
         client.put("mocap/norm/pose", msgpack.packb({"t": float(t[-1]) + 1.0, "p": [0.0, 0, 0], "q": [1.0, 0, 0, 0]}), encoding=MP)
         wait_for(lambda: slow_got[-1][1] == len(t), what="the slow subscriber's next state")
@@ -187,11 +190,14 @@ def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
         ok, err = get(query_session, f"{key}?_time=]{t_a!r}..{t_b!r}[")
         assert not err and [m["seq"] for _, m in ok] == list(range(seq_a + 1, seq_b))
     finally:
-        stop.set()
-        for th in threads:
-            th.join(timeout=40)
-        slow_sub.undeclare()  # its full channel would hold the session's close
-        for s in (slow_session, normal_session, query_session):
+        if peer.poll() is None:
+            tell_peer("stop")
+        try:
+            peer.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            peer.kill()
+            peer.wait()
+        for s in (normal_session, query_session):
             s.close()
 
 

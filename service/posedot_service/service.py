@@ -129,10 +129,14 @@ class Service(Worker):
         self.queries.wake()
         for th in self._threads:
             th.join()
-        with self.lock:
-            for mode, slots, est in self.engines.flush():
-                self._publish(mode, slots, est)
-        self._fold_pending()
+        if len(self.input):  # stopped while compiling: waiting minutes for the kernels would outlast a supervisor's patience
+            self.counters["not_estimated_at_stop"] += len(self.input)
+            log.warning("stopped while warming up: %d queued samples not estimated", len(self.input))
+        if self.warm.is_set():  # else flushing would compile the kernels
+            with self.lock:
+                for mode, slots, est in self.engines.flush():
+                    self._publish(mode, slots, est)
+            self._fold_pending()
         if self.disk is not None:
             self.disk.finish()
         for d in self._declared:

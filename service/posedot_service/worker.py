@@ -52,6 +52,8 @@ class Worker:
             if oversized:
                 self.counters["oversized"] += oversized
             if not self.warm.is_set():  # kernels still compiling: the input waits in the (bounded) queue
+                if stopping:
+                    return  # estimating what waits would need the kernels: stop() counts it as not estimated
                 self.warm.wait(_NAP_IDLE)
                 continue
             items = q.get_batch(_CYCLE_BYTES)  # bounded cycles: a backlog is worked off in steps
