@@ -6,7 +6,10 @@ orientation HORIZON samples ahead; the squared error of that prediction, once
 the sample arrives, goes into an exponential mean over CRIT_TAU seconds.
 Every DECIDE seconds of the segment (counted in samples from its start, at
 level 0) the smoother moves to the level whose mean, times MARGIN^i, is
-least; both chains scale together. Predicting past the next sample matters:
+least; both chains scale together. A drop of more than one level needs a
+second look CONFIRM later that still wants it (it drops one meanwhile): a
+burst of the real noise then costs a level, not five, and a motion onset
+CONFIRM of delay. Predicting past the next sample matters:
 BROAD's mocap is 120 Hz interpolated to 285.7 Hz, and a one-step prediction
 rewards following the interpolated noise. A switch rescales the smoother's
 live ring to the new scale (the chains' states are x⁽ⁱ⁾Tⁱ, so its pending
@@ -35,10 +38,12 @@ from .smoother_kernel import (
     I_FROZEN,
     I_LEVEL,
     I_NEXT,
+    I_RECHECK,
     I_SEG,
     I_STEADY,
     I_SUM_EPOCH,
     I_SWITCHES,
+    I_WANTED,
     KG,
     LEVELS,
     LV_CF,
@@ -79,6 +84,7 @@ TABLE_REL = 1e-6  # the steady tables are remade when the reference step moves t
 STEADY_ITERATIONS = 2000  # ample to 1e-6 up to ~5 kHz; past it (1 ns steps) the tables stay approximate
 REBUILD = 64  # poses: the tables are remade at most this often (a new step, a new segment), whatever the input
 DECIDE = 0.25  # s: the level is chosen this often (a switch costs the lag's worth of full backward passes)
+CONFIRM = DECIDE / 2  # s: a drop of more than one level is looked at again this much later (0.1 and 0.19 did worse)
 SCALES = tuple(LEVEL_STEP**i for i in range(LEVELS))  # constants, not a pow per level and pose
 WEIGHTS = tuple(MARGIN**i for i in range(LEVELS))
 
@@ -206,12 +212,27 @@ def adapt(b, j, q, h, h_ref, ring, slot_f, slot_i, tp, to, work):
             best, best_w = i, weighed
     level = slot_i[b, I_LEVEL]
     every = max(1, int(round(DECIDE / h_ref)))
-    if n >= 2 * WARM and best != level and n % every == 0:
+    if n % every != 0 and n != slot_i[b, I_RECHECK]:
+        return
+    best = choose(best, level, b, n, max(1, int(round(CONFIRM / h_ref))), slot_i)
+    if n >= 2 * WARM and best != level:
         rescale(b, SCALES[best] / SCALES[level], ring, slot_f, slot_i, work)
         _load_level(b, best, slot_f[b, S_H], slot_f, slot_i)
         slot_i[b, I_LEVEL] = best
         slot_i[b, I_SWITCHES] += 1
         slot_f[b, S_T], slot_f[b, S_T + 1] = tp * SCALES[best], to * SCALES[best]
+
+
+@hot
+def choose(best, level, b, n, confirm, slot_i):
+    """The level a decision at sample n moves to, given the scouts' best: any rise, a drop of one, or a larger
+    drop that the decision before also wanted (else one level down, and another look `confirm` samples on)."""
+    wanted = best
+    if best < level - 1 and slot_i[b, I_WANTED] > best:
+        best = level - 1
+        slot_i[b, I_RECHECK] = n + confirm
+    slot_i[b, I_WANTED] = wanted
+    return best
 
 
 @hot

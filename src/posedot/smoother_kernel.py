@@ -57,10 +57,11 @@ S_PF, S_CF, S_LAM, S_VAR, S_H, S_G, S_CFZ, S_K, S_S, S_HREF, S_HMEAN, S_B, S_T, 
 # per-slot integer state: samples seen, next to estimate, segment start, frozen run, frozen flag, c's length,
 # the freeze's epoch (σ tabled under it), the segment open; the frozen pass's split sample, the first sample with
 # a suffix sum, the newest sample in the newer sum, and the epoch they were made under; adaptive: the levels
-# (0: fixed time scales), the level in use and the switches made
+# (0: fixed time scales), the level in use, the switches made, the level the last decision wanted and the sample
+# of a drop's second look
 I_END, I_NEXT, I_SEG, I_STEADY, I_FROZEN, I_C_LEN, I_EPOCH, I_OPEN, I_SPLIT, I_SUFFIX, I_NEWER, I_SUM_EPOCH, I_ADAPT, \
-    I_LEVEL, I_SWITCHES = range(15)
-N_SLOT_I = 15
+    I_LEVEL, I_SWITCHES, I_WANTED, I_RECHECK = range(17)
+N_SLOT_I = 17
 # per-slot table columns (ctab, one row per count i of samples): c_i = G^i K (N each), σ² for lag length i (2N),
 # the epoch those σ² are of, G^i (N×N each)
 C_C, C_VAR, C_EPOCH, C_POW, C_WIDTH = _blocks(2 * N, 2 * N, 1, 2 * NN)
@@ -78,7 +79,7 @@ def start_segment(b, j, p, q, ring, slot_f, slot_i, cap, tp, to, work):
     """Sample j opens a segment at the time scales (tp, to): the state is the pose itself, its derivatives unknown."""
     r = j % cap
     slot_f[b, S_T], slot_f[b, S_T + 1] = tp, to
-    slot_i[b, I_LEVEL] = 0
+    slot_i[b, I_LEVEL], slot_i[b, I_WANTED], slot_i[b, I_RECHECK] = 0, 0, -1
     ring[b, r, :RAW] = 0.0
     for a in range(3):
         ring[b, r, PF + a] = p[a]
