@@ -93,6 +93,24 @@ def test_an_absurd_position_leaves_the_windows_that_do_not_reach_it_alone(huge, 
         np.testing.assert_allclose(v[far], clean.v[far], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("huge", [1e3, 1e9])
+def test_an_absurd_pose_as_the_anchor_of_the_sums_leaves_the_windows_that_do_not_reach_it_alone(huge):
+    """Batch blocks and the streaming windows take their sums about an anchor pose; one absurd pose as that anchor
+    would cost every window about it its digits (1 mm/s off at 1e9 m, valid). Each pose in turn is the absurd one."""
+    t, p_clean, q = _poses(n=300)
+    clean = posedot.estimate(t, p_clean, q, window=0.1)
+    wrong = []
+    for k in range(len(t)):
+        p = p_clean.copy()
+        p[k] = [huge, -huge, huge]
+        far = np.abs(t - t[k]) > 0.07
+        est = posedot.estimate(t, p, q, window=0.1)
+        for how, (v, valid) in (("batch", (est.v, est.valid)), ("streaming", _streamed(t, p, q, window=0.1))):
+            if not ((valid[far] == clean.valid[far]).all() and np.abs(v[far] - clean.v[far]).max() <= 1e-12):
+                wrong.append((how, k))
+    assert not wrong, wrong
+
+
 def test_dropouts_split_and_are_invalid():
     t, p, q = _poses(n=300)
     valid = np.ones(len(t), dtype=bool)

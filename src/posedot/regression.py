@@ -88,6 +88,17 @@ def cancelled(window, xx, yy, zz):
                 and window[SQUARES[2]] >= CANCELLED * zz)
 
 
+@njit(cache=True, inline="always")
+def off_anchor(window):
+    """True when the window's positions sit so far from the anchor, against their own spread, that its sums about
+    the anchor kept too few digits of that spread (an absurd pose as the anchor); NaN and empty included. Unit-free:
+    nΣy² − (Σy)² against CANCELLED × nΣy², per position axis."""
+    n = window[0]
+    x, y, z = n * window[SQUARES[0]], n * window[SQUARES[1]], n * window[SQUARES[2]]
+    mx, my, mz = window[Y0], window[Y0 + 3], window[Y0 + 6]
+    return not (x - mx * mx >= CANCELLED * x and y - my * my >= CANCELLED * y and z - mz * mz >= CANCELLED * z)
+
+
 #: Narrow windows of at most this many samples are summed directly (O(samples) each). A wider
 #: one (a window far longer than the data: a huge query window) takes the prefix sums, whose
 #: anchor is then within the window anyway, so the re-estimate of n poses stays O(n).
@@ -125,7 +136,7 @@ def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, narr
                 top, bottom = pre[hi[i] - base], pre[lo[i] - base]
                 for f in range(N_FEATURES):
                     sums[f] = top[f] - bottom[f]
-                direct = cancelled(sums, top[SQUARES[0]], top[SQUARES[1]], top[SQUARES[2]])
+                direct = cancelled(sums, top[SQUARES[0]], top[SQUARES[1]], top[SQUARES[2]]) or off_anchor(sums)
             if direct:
                 direct_sums(keys, unit, x, lo[i], hi[i], i, inv_h, sums, y)
                 delta = 0.0

@@ -9,7 +9,8 @@ arguments cost more than the work, and numba's own inlining (inline="always") to
 compile the kernel cold, against ~20 s. Every 2Δt (or block of samples)
 the anchor moves to the newest pose and the window's sums are recomputed exactly in the new
 frame, so add/remove rounding never accumulates; a removal that cancels the rest's digits
-(posedot.regression.cancelled) sums the window again at once.
+(posedot.regression.cancelled) sums the window again at once, and a window far off its anchor
+(off_anchor: an absurd pose as the anchor) is summed about its own target.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from numba import njit
 
 from .compiled import hot
 from .layout import N_FEATURES
-from .regression import SQUARES, add_features, cancelled, direct_sums, is_narrow
+from .regression import SQUARES, add_features, cancelled, direct_sums, is_narrow, off_anchor
 from .samples import _OK, sample_problem
 from .timebase import beyond
 
@@ -76,7 +77,7 @@ def _emit(b, i, hi, keys, x, W, st, anchor_key, anchor_x, unit, win, h, o_body, 
     st[b, _LO] = lo
     kb = keys[b]
     _move(b, lo, hi, keys, x, W, st, anchor_key, anchor_x, unit, 1.0 / h)  # narrow or not: WLO stays LO
-    if is_narrow(kb, unit, lo, hi, h, narrow_n):
+    if is_narrow(kb, unit, lo, hi, h, narrow_n) or off_anchor(W[b]):  # the latter: an absurd anchor, till the next
         direct_sums(kb, unit, x[b], lo, hi, i, 1.0 / h, o_sums[m], o_x[m])  # o_x[m]: scratch, written below
         o_delta[m] = 0.0
     else:
