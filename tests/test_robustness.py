@@ -93,7 +93,7 @@ def test_an_absurd_position_leaves_the_windows_that_do_not_reach_it_alone(huge, 
         np.testing.assert_allclose(v[far], clean.v[far], rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("huge", [1e3, 1e9])
+@pytest.mark.parametrize("huge", [1e3, 1e9, 1e154])
 def test_an_absurd_pose_as_the_anchor_of_the_sums_leaves_the_windows_that_do_not_reach_it_alone(huge):
     """Batch blocks and the streaming windows take their sums about an anchor pose; one absurd pose as that anchor
     would cost every window about it its digits (1 mm/s off at 1e9 m, valid). Each pose in turn is the absurd one."""
