@@ -99,7 +99,7 @@ def importers(module: str) -> set[str]:
 def env_for(cache: Path) -> dict:
     # this tree's sources first: `make mutate` runs in a worktree of HEAD, not the editable install's tree
     path = os.pathsep.join([str(ROOT / "src"), str(ROOT / "service"), os.environ.get("PYTHONPATH", "")])
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONDONTWRITEBYTECODE="1", PYTHONPATH=path)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), POSEDOT_KERNEL_CACHE="plain", PYTHONDONTWRITEBYTECODE="1", PYTHONPATH=path)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     return env
 

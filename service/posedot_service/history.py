@@ -7,6 +7,8 @@ import mmap
 import numpy as np
 from numba import njit
 
+import posedot  # noqa: F401 - first: it keys numba's cache on the sources (posedot.kernel_cache)
+
 from .timerange import TimeRange
 
 

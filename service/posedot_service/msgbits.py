@@ -12,6 +12,8 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+import posedot  # noqa: F401 - first: it keys numba's cache on the sources (posedot.kernel_cache)
+
 _DECLINED = 1  # any code but 0: hand the payload to the generic decoder
 
 

@@ -8,10 +8,14 @@ capture time, float seconds or int64 nanoseconds, on any epoch.
 
 from importlib import metadata as _metadata
 
-from .batch import Estimates, estimate
-from .errors import InvalidPose
-from .imu import ImuReading, VirtualImu
-from .streaming import Rejection, StreamingEstimator, StreamUpdate
+from .kernel_cache import key_kernel_cache as _key_kernel_cache
+
+_key_kernel_cache()  # before any kernel is defined: numba's cache keyed on these sources
+
+from .batch import Estimates, estimate  # noqa: E402
+from .errors import InvalidPose  # noqa: E402
+from .imu import ImuReading, VirtualImu  # noqa: E402
+from .streaming import Rejection, StreamingEstimator, StreamUpdate  # noqa: E402
 
 __all__ = ["Estimates", "ImuReading", "InvalidPose", "VirtualImu", "Rejection", "StreamingEstimator", "StreamUpdate", "estimate"]
 try:  # the one version is pyproject's, read from the installed package's metadata
