@@ -111,6 +111,36 @@ def test_an_absurd_pose_as_the_anchor_of_the_sums_leaves_the_windows_that_do_not
     assert not wrong, wrong
 
 
+@pytest.mark.parametrize("unit", [1e-6, 1.0, 1e6])
+def test_off_anchor_trips_on_an_absurd_anchor_only_whatever_the_unit(unit):
+    """White-box: a quantised, static axis one quantum off the anchor, or a body crossing the origin, is not off
+    its anchor (its sums stay cheap: no O(window) resummation); an anchor 1e6 and 1e9 positions away is."""
+    from posedot.regression import N_FEATURES, off_anchor, prefix_sums
+
+    t = np.arange(50) / 100.0
+    x = np.zeros((50, 7))
+    x[:, 3] = 1.0
+    x[:, 0] = 2.0 + np.round(np.sin(7 * t) * 1e3) / 1e7  # quantised to 0.1 mm about 2 m
+    x[:, 1] = -0.5 + 3.0 * (t - 0.25)  # 3 m/s, through y = 0
+    x[:, 2] = 0.7  # static
+    x[:, :3] *= unit
+
+    def sums_about(anchor_x):
+        pre = np.zeros((51, N_FEATURES))
+        prefix_sums(t, 1.0, x, 0, 50, t[25], anchor_x, 10.0, pre)
+        return pre[50]
+
+    near = x[25].copy()
+    near[2] += 1e-4 * unit  # one quantum off on the static axis
+    assert not off_anchor(sums_about(near), near)
+    near[1] = 0.0
+    assert not off_anchor(sums_about(near), near)
+    for far in (1e6, 1e9):
+        absurd = x[25].copy()
+        absurd[0] += far * unit
+        assert off_anchor(sums_about(absurd), absurd), far
+
+
 def test_dropouts_split_and_are_invalid():
     t, p, q = _poses(n=300)
     valid = np.ones(len(t), dtype=bool)

@@ -88,15 +88,25 @@ def cancelled(window, xx, yy, zz):
                 and window[SQUARES[2]] >= CANCELLED * zz)
 
 
+#: A window whose mean position lies more than OFF_ANCHOR times its own magnitude and spread away from
+#: the anchor (an absurd pose as the anchor) has its sums about the anchor lose more digits than the
+#: positions' own float resolution costs: it is summed about its own target instead.
+OFF_ANCHOR = 100.0
+
+
 @njit(cache=True, inline="always")
-def off_anchor(window):
-    """True when the window's positions sit so far from the anchor, against their own spread, that its sums about
-    the anchor kept too few digits of that spread (an absurd pose as the anchor); NaN and empty included. Unit-free:
-    nΣy² − (Σy)² against CANCELLED × nΣy², per position axis."""
+def off_anchor(window, anchor):
+    """True when, on some position axis, the window's mean offset ȳ from the anchor exceeds OFF_ANCHOR × √(x̄² + s²)
+    (x̄ = anchor + ȳ its mean position, s its spread); NaN included. Unit-free, and a static or quantised axis
+    (s = 0) does not trip it unless it sits at the origin; overflowed squares (an anchor past 1e150 m) do. A window
+    holds a sample (n ≥ 1)."""
     n = window[0]
-    x, y, z = n * window[SQUARES[0]], n * window[SQUARES[1]], n * window[SQUARES[2]]
-    mx, my, mz = window[Y0], window[Y0 + 3], window[Y0 + 6]
-    return not (x - mx * mx >= CANCELLED * x and y - my * my >= CANCELLED * y and z - mz * mz >= CANCELLED * z)
+    for c in range(3):
+        m, sq = window[Y0 + 3 * c] / n, window[SQUARES[c]] / n
+        mean = anchor[c] + m
+        if not (sq < np.inf and m * m <= OFF_ANCHOR * OFF_ANCHOR * (mean * mean + max(sq - m * m, 0.0))):
+            return True
+    return False
 
 
 #: Narrow windows of at most this many samples are summed directly (O(samples) each). A wider
@@ -136,7 +146,7 @@ def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, narr
                 top, bottom = pre[hi[i] - base], pre[lo[i] - base]
                 for f in range(N_FEATURES):
                     sums[f] = top[f] - bottom[f]
-                direct = cancelled(sums, top[SQUARES[0]], top[SQUARES[1]], top[SQUARES[2]]) or off_anchor(sums)
+                direct = cancelled(sums, top[SQUARES[0]], top[SQUARES[1]], top[SQUARES[2]]) or off_anchor(sums, x[anchor])
             if direct:
                 direct_sums(keys, unit, x, lo[i], hi[i], i, inv_h, sums, y)
                 delta = 0.0

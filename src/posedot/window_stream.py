@@ -77,7 +77,7 @@ def _emit(b, i, hi, keys, x, W, st, anchor_key, anchor_x, unit, win, h, o_body, 
     st[b, _LO] = lo
     kb = keys[b]
     _move(b, lo, hi, keys, x, W, st, anchor_key, anchor_x, unit, 1.0 / h)  # narrow or not: WLO stays LO
-    if is_narrow(kb, unit, lo, hi, h, narrow_n) or off_anchor(W[b]):  # the latter: an absurd anchor, till the next
+    if is_narrow(kb, unit, lo, hi, h, narrow_n) or off_anchor(W[b], anchor_x[b]):  # an absurd anchor, till the next
         direct_sums(kb, unit, x[b], lo, hi, i, 1.0 / h, o_sums[m], o_x[m])  # o_x[m]: scratch, written below
         o_delta[m] = 0.0
     else:
