@@ -1,10 +1,10 @@
-"""A slow subscriber and a client of costly queries, in a process of their own: `python tests/slow_peer.py ENDPOINT`.
+"""A slow subscriber or a client of costly queries, in a process of its own: `python tests/slow_peer.py ENDPOINT slow|queries`.
 
 Its own process because zenoh's receiving threads (two) are shared by every session of a process:
 a callback blocked on this subscriber's full channel would stall the links of the service under test
-if both lived in pytest's process, which no deployment does.
+(or the queries' replies) if they shared a process, which no deployment does.
 
-stdout, one JSON line each: "ready"; [key, seq, t] per state taken; ["reply", n, error or null] per query.
+stdout, one JSON line each: "ready"; [key, seq, t] per state taken (slow); ["reply", n, error or null] per query.
 stdin: "catch-up" (take states as fast as they come), "stop".
 """
 
@@ -31,9 +31,11 @@ def say(value) -> None:
         print(json.dumps(value), flush=True)
 
 
-def main(endpoint: str) -> None:
+def main(endpoint: str, role: str) -> None:
     session = zenoh.open(config(connect=endpoint))
-    sub = session.declare_subscriber("posedot/**", zenoh.handlers.FifoChannel(16))  # full: zenoh stops reading the link
+    sub = None
+    if role == "slow":
+        sub = session.declare_subscriber("posedot/**", zenoh.handlers.FifoChannel(16))  # full: zenoh stops reading the link
     stop, catch_up = threading.Event(), threading.Event()
 
     def slow() -> None:
@@ -53,7 +55,7 @@ def main(endpoint: str) -> None:
             say(["reply", len(ok), err[0] if err else None])
 
     settle(session)
-    threads = [threading.Thread(target=slow, daemon=True), threading.Thread(target=heavy_queries, daemon=True)]
+    threads = [threading.Thread(target=slow if role == "slow" else heavy_queries, daemon=True)]
     for th in threads:
         th.start()
     say("ready")
@@ -65,9 +67,10 @@ def main(endpoint: str) -> None:
     stop.set()
     for th in threads:
         th.join(timeout=40)
-    sub.undeclare()  # its full channel would hold the session's close
+    if sub is not None:
+        sub.undeclare()  # its full channel would hold the session's close
     session.close()
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1], sys.argv[2])

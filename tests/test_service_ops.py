@@ -191,7 +191,7 @@ def test_two_instances_behind_a_router_split_bodies_and_answer_one_wildcard_quer
 
 
 def test_a_cold_start_answers_status_at_once_and_estimates_what_arrives_while_warming(tmp_path):
-    """An empty numba cache (a fresh install, a new container): @status within 2 s, "warming" until the kernels are
+    """An empty numba cache (a fresh install, a new container): @status at once, "warming" until the kernels are
     compiled, and every pose sent meanwhile estimated once they are."""
     import json
     import time
@@ -199,7 +199,8 @@ def test_a_cold_start_answers_status_at_once_and_estimates_what_arrives_while_wa
     listen = free_port()
     client = zenoh.open(config(listen=endpoint(listen)))  # the service connects to us: no reconnect back-off in the timing
     out = Collector(client, "posedot/cold/state")
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "POSEDOT_INSTANCE": "cold", "POSEDOT_ESTIMATOR__MODES": '["causal"]'}
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "POSEDOT_INSTANCE": "cold", "POSEDOT_ESTIMATOR__MODES": '["causal"]',
+           "POSEDOT_HISTORY__DIR": ""}
     start = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(free_port()), "--connect", endpoint(listen)],
                             env=env, stderr=subprocess.DEVNULL)
@@ -233,7 +234,8 @@ def test_a_stop_while_warming_exits_at_once_and_says_what_it_did_not_estimate(tm
 
     listen = free_port()
     client = zenoh.open(config(listen=endpoint(listen)))
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "POSEDOT_INSTANCE": "early", "POSEDOT_ESTIMATOR__MODES": '["causal"]'}
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "POSEDOT_INSTANCE": "early", "POSEDOT_ESTIMATOR__MODES": '["causal"]',
+           "POSEDOT_HISTORY__DIR": ""}
     proc = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(free_port()), "--connect", endpoint(listen)],
                             env=env, stderr=subprocess.PIPE, text=True)
     try:

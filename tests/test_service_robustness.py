@@ -119,36 +119,36 @@ def quiet_for(seconds: float, got: list) -> bool:
 def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
     """A subscriber taking 20 ms a sample on posedot/**, and re-estimates of huge windows, beside a normal subscriber.
 
-    Both run in a process of their own (tests/slow_peer.py), as they would in a lab: in this one their
+    Each runs in a process of its own (tests/slow_peer.py), as they would in a lab: in one process their
     blocked callbacks would hold zenoh's receiving threads, which every session of a process shares.
     """
     service, client = lab({"ESTIMATOR__MODES": '["causal"]', "HISTORY__MAX_REESTIMATE_WINDOW": "5", "OUTPUT__CONGESTION_CONTROL": "drop"})
     normal_session, query_session = (zenoh.open(config(connect=service.test_endpoint)) for _ in range(2))
-    peer = subprocess.Popen([sys.executable, os.path.join(HERE, "slow_peer.py"), service.test_endpoint],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    peers = {role: subprocess.Popen([sys.executable, os.path.join(HERE, "slow_peer.py"), service.test_endpoint, role],
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for role in ("slow", "queries")}
     slow_got, replies = [], []  # (key, seq, t) of each state the slow subscriber took; (states, error) of each costly query
-    ready = threading.Event()
+    ready = {role: threading.Event() for role in peers}
 
-    def read_peer():
-        for line in peer.stdout:
+    def read_peer(role):
+        for line in peers[role].stdout:
             got = json.loads(line)
             if got == "ready":
-                ready.set()
+                ready[role].set()
             elif got[0] == "reply":
                 replies.append((got[1], got[2]))
             else:
                 slow_got.append(tuple(got))
 
-    def tell_peer(command: str) -> None:
-        peer.stdin.write(command + "\n")
-        peer.stdin.flush()
+    def tell_peer(role: str, command: str) -> None:
+        peers[role].stdin.write(command + "\n")
+        peers[role].stdin.flush()
 
-    reader = threading.Thread(target=read_peer, daemon=True)
-    reader.start()
+    for role in peers:
+        threading.Thread(target=read_peer, args=(role,), daemon=True).start()
     normal = Collector(normal_session, "posedot/norm/state")
     try:
         settle(normal_session)
-        assert ready.wait(30), "the slow peer did not start"
+        assert all(r.wait(30) for r in ready.values()), "a peer did not start"
         t, p, q = _poses(n=2400, rate=300.0)  # 8 s of 30 bodies: ~40 MB of states, past what loopback buffers hold
         status_times = []
         start = time.monotonic()
@@ -174,7 +174,7 @@ def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
         assert len(slow_got) < len(BODIES) * len(t)  # the slow link was behind: it did not get everything in time
         assert [m["seq"] for m in normal.messages("norm")] == list(range(len(normal.messages("norm"))))
         # once it catches up, the slow link sees its gaps by seq (at the next state) and fetches them from the history
-        tell_peer("catch-up")
+        tell_peer("slow", "catch-up")
         wait_for(lambda: quiet_for(1.0, slow_got), timeout=60, what="the slow subscriber drained")
         client.put("mocap/norm/pose", msgpack.packb({"t": float(t[-1]) + 1.0, "p": [0.0, 0, 0], "q": [1.0, 0, 0, 0]}), encoding=MP)
         wait_for(lambda: slow_got[-1][1] == len(t), what="the slow subscriber's next state")
@@ -190,13 +190,15 @@ def test_a_slow_subscriber_stalls_nothing(lab):  # noqa: F811
         ok, err = get(query_session, f"{key}?_time=]{t_a!r}..{t_b!r}[")
         assert not err and [m["seq"] for _, m in ok] == list(range(seq_a + 1, seq_b))
     finally:
-        if peer.poll() is None:
-            tell_peer("stop")
-        try:
-            peer.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            peer.kill()
-            peer.wait()
+        for role, peer in peers.items():
+            if peer.poll() is None:
+                tell_peer(role, "stop")
+        for peer in peers.values():
+            try:
+                peer.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                peer.kill()
+                peer.wait()
         for s in (normal_session, query_session):
             s.close()
 

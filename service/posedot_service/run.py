@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -71,5 +72,8 @@ def serve(config_file=None, zenoh_config_file=None, listen=None, connect=None) -
         return EXIT_UNHEALTHY
     service.stop()
     session.close()
-    print("posedot serve: stopped", file=sys.stderr)
+    print("posedot serve: stopped", file=sys.stderr, flush=True)
+    if not service.warm.is_set():  # the warm-up thread may be inside LLVM, where the interpreter's teardown is unsafe
+        logging.shutdown()
+        os._exit(0)
     return 0

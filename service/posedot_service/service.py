@@ -129,8 +129,9 @@ class Service(Worker):
         self.queries.wake()
         for th in self._threads:
             th.join()
+        if len(self.input) and self.warm.is_set():  # warm just after the worker left
+            self.work_off_queue()
         if len(self.input):  # stopped while compiling: waiting minutes for the kernels would outlast a supervisor's patience
-            self.counters["not_estimated_at_stop"] += len(self.input)
             log.warning("stopped while warming up: %d queued samples not estimated", len(self.input))
         if self.warm.is_set():  # else flushing would compile the kernels
             with self.lock:

@@ -45,15 +45,13 @@ class Worker:
             beat("worker")
             stopping = not self._running.is_set()  # read before taking: stop() undeclares the subscribers first
             t0 = time.perf_counter()
-            taken, dropped, oversized = q.take(stamp_id)
+            taken = self._take_counted(stamp_id)[0]
             self.stages["take"] += time.perf_counter() - t0
-            if dropped:
-                self.counters["dropped_queue"] += dropped
-            if oversized:
-                self.counters["oversized"] += oversized
             if not self.warm.is_set():  # kernels still compiling: the input waits in the (bounded) queue
-                if stopping:
-                    return  # estimating what waits would need the kernels: stop() counts it as not estimated
+                if stopping:  # estimating it would need the kernels: stop() counts what waits as not estimated
+                    while any(self._take_counted(stamp_id)):
+                        pass
+                    return
                 self.warm.wait(_NAP_IDLE)
                 continue
             items = q.get_batch(_CYCLE_BYTES)  # bounded cycles: a backlog is worked off in steps
@@ -78,6 +76,22 @@ class Worker:
             # naps of at most a tenth of the input's period (0.2 to 2 ms): a sparse stream costs few wake-ups
             idle = time.monotonic() - last_input
             nap = min(2 * nap, _NAP_IDLE if idle > 1.0 else min(max(0.1 * period, _NAP_BUSY), _NAP_SPARSE))
+
+    def _take_counted(self, stamp_id) -> tuple[int, int, int]:
+        """What zenoh's channels hold into the queue, the samples dropped or oversized counted."""
+        taken, dropped, oversized = self.input.take(stamp_id)
+        if dropped:
+            self.counters["dropped_queue"] += dropped
+        if oversized:
+            self.counters["oversized"] += oversized
+        return taken, dropped, oversized
+
+    def work_off_queue(self) -> None:
+        """Estimates what waits in the queue, in bounded cycles (at stop, once the worker has left)."""
+        while len(self.input):
+            items = self.input.get_batch(_CYCLE_BYTES)
+            with self.lock:
+                self._safe_cycle(items)
 
     def _safe_cycle(self, items: list) -> float:
         """A cycle whose failure costs its samples (counted), never the worker: decoding faults cost only
