@@ -3,11 +3,12 @@
 import math
 
 import msgpack
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from posedot.client.records import Poses, State, decode
+from posedot.client.records import Poses, State, decode, history
 
 GOOD = {"body": "b", "t": 1.0, "p": [0, 0, 0], "q": [1, 0, 0, 0], "v": [0.0] * 3, "omega": [0.1, 0.2, 0.3], "a": [0.0] * 3,
         "alpha": [0.0] * 3, "v_world": [0.0] * 3, "a_world": [0.0] * 3, "sigma_v": [0.0] * 3, "sigma_omega": [0.0] * 3,
@@ -24,6 +25,23 @@ def test_a_state_message_and_its_fields():
                        ({"window": [0.1]}, "window"), ({"imu": [1]}, "imu"), ({"t": "1.0"}, "t_ns")):
         with pytest.raises(ValueError, match=field):
             State.from_message(dict(GOOD, **bad))
+
+
+def test_times_of_two_kinds_are_an_error_not_truncated():
+    """The first message's keys decided the kind of time for all: a float t beside a t_ns key, or after a t_ns message,
+    became an integer (1.5 -> 1), or overflowed."""
+    pose = {"p": [0.0, 0, 0], "q": [1.0, 0, 0, 0]}
+    assert Poses.from_messages("b", [dict(pose, t_ns=None, t=1.5)]).t.tolist() == [1.5]
+    assert Poses.from_messages("b", [dict(pose, t_ns=None, t=9.3e18)]).t.tolist() == [9.3e18]
+    with pytest.raises(ValueError, match="mixes"):
+        Poses.from_messages("b", [dict(pose, t_ns=5), dict(pose, t=1.5)])
+    with pytest.raises(ValueError, match="outside int64"):
+        Poses.from_messages("b", [dict(pose, t_ns=2**63)])
+    assert Poses.from_messages("b", [dict(pose, t_ns=5), dict(pose, t_ns=6)]).t.dtype == np.int64
+    states = [State.from_message(dict(GOOD, t_ns=5, t=None)), State.from_message(dict(GOOD, t=1.5))]
+    with pytest.raises(ValueError, match="mixes"):
+        history("b", states, "causal")
+    assert history("b", states[1:], "causal").t.tolist() == [1.5]
 
 
 @settings(max_examples=1000, deadline=None)

@@ -61,6 +61,20 @@ def _time(msg: dict, where: str) -> float | int:
     raise ValueError(f"{where} has neither a number t nor an integer t_ns")
 
 
+def _times(values: list, where: str) -> np.ndarray:
+    """The times as one array: all integer t_ns (int64) or all float t; a mix, or an integer past int64, is an error
+    (the first message's kind would truncate the others' silently)."""
+    ints = [isinstance(v, int) for v in values]
+    if values and all(ints):
+        try:
+            return np.array(values, dtype=np.int64)
+        except OverflowError:
+            raise ValueError(f"{where}: a t_ns is outside int64") from None
+    if any(ints):
+        raise ValueError(f"{where} mixes integer t_ns and float t times")
+    return np.array(values, dtype=float)
+
+
 def _field(msg: dict, name: str, check, what: str, default=None):
     value = msg.get(name, default)
     if not check(value):
@@ -146,8 +160,7 @@ class History(Estimates):
 
 def history(body: str, states: list[State], mode: str, method: str = "window", window_samples: int = 0) -> History:
     """The states (sorted by time, one per time) as one body's History; an empty one when there are none."""
-    ns = bool(states) and isinstance(states[0].t, int)
-    t = np.array([s.t for s in states], dtype=np.int64 if ns else float)
+    t = _times([s.t for s in states], f"{body}'s states")
     rows = {name: np.array([getattr(s, name) for s in states], dtype=float).reshape(len(states), 4 if name == "q" else 3)
             for name in VECTORS}
     with_imu = bool(states) and all(s.imu is not None for s in states)
@@ -177,10 +190,9 @@ class Poses:
     @classmethod
     def from_messages(cls, body: str, messages: list[dict]) -> "Poses":
         n = len(messages)
-        ns = bool(messages) and "t_ns" in messages[0]
-        t = np.array([_time(m, "pose reply") for m in messages], dtype=np.int64 if ns else float)
         if not all(isinstance(m, dict) for m in messages):
             raise ValueError("a pose reply is not a map")
+        t = _times([_time(m, "pose reply") for m in messages], "a pose reply")
         valid = np.array([m.get("valid", True) is True for m in messages], dtype=bool)
         p, q = np.full((n, 3), np.nan), np.full((n, 4), np.nan)
         for i, m in enumerate(messages):
