@@ -20,7 +20,7 @@ install: $(VENV)/.installed
 run: install
 	@$(BIN)/posedot serve & pid=$$!; \
 	trap 'kill -TERM $$pid 2>/dev/null; wait $$pid' EXIT; \
-	$(BIN)/posedot simulate --bodies 3 --rate 200 --duration 10 --wait 60 --echo
+	$(BIN)/posedot simulate --bodies 3 --rate 200 --duration 10 --wait 600 --echo
 
 # Offline: estimate the bundled real trial and compare omega with its gyroscope.
 offline: install

@@ -36,6 +36,7 @@ def live():
     server = zenoh.open(config(listen=endpoint(port), service=True))
     service = Service(load_settings(env=env), server)
     service.start()
+    wait_for(lambda: service.health == "ok", timeout=300, what="the kernels compiled")
     client = zenoh.open(config(connect=endpoint(port)))
     settle(client)
     yield service, client, endpoint(port)
@@ -119,6 +120,27 @@ def test_watch_shows_a_row_per_body(live):
     rate, age, speed, spin, latency = (float(v) for v in rows[0].split()[2:7])
     assert rate > 0 and 0 <= age < 30 and speed > 0 and spin > 0 and latency >= 0  # a rate's size is a benchmark's business
     assert "latency ms" in last[1] and "rejected" in last[1] and "age s" in last[1]
+
+
+def test_simulate_waits_for_a_warming_service_and_says_so(live):
+    """Poses sent while the service compiles its kernels would wait in its queue: simulate waits for health "ok"
+    within --wait, saying why, and exits 1 naming the health it saw when it does not come."""
+    import threading
+
+    service, client, ep = live
+    service.warm.clear()  # as while compiling
+    try:
+        gen = subprocess.run([sys.executable, "-m", "posedot", "simulate", "--bodies", "1", "--rate", "100", "--duration", "0.2",
+                              "--connect", ep, "--wait", "2"], capture_output=True, text=True, timeout=120)
+        assert gen.returncode == 1 and "warming up" in gen.stderr and "'warming'" in gen.stderr, gen.stderr
+        assert "body000" not in service.status()["bodies"]
+        threading.Timer(15.0, service.warm.set).start()  # past the simulator's imports, even on a loaded machine
+        gen = subprocess.run([sys.executable, "-m", "posedot", "simulate", "--bodies", "1", "--rate", "100", "--duration", "0.2",
+                              "--connect", ep, "--wait", "60"], capture_output=True, text=True, timeout=120)
+        assert gen.returncode == 0 and "warming up" in gen.stderr, gen.stderr
+        wait_for(lambda: service.status()["bodies"].get("body000", {}).get("received", 0) == 20, timeout=30, what="its poses in")
+    finally:
+        service.warm.set()
 
 
 def test_watch_shows_the_last_state_of_a_body_that_stopped(live):

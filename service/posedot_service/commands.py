@@ -93,7 +93,7 @@ def cmd_replay(args) -> int:
         print(f"posedot replay: sent {sent} poses of {body} on {args.key.replace('{body}', body)}", file=sys.stderr)
         return 0
 
-    return _with_session(args, "replay", work, client=True)
+    return _with_session(args, "replay", work, client=True, warm=True)
 
 
 def cmd_simulate(args) -> int:
@@ -120,4 +120,4 @@ def cmd_simulate(args) -> int:
         print(f"posedot simulate: sent {sent} poses", file=sys.stderr)
         return 0
 
-    return _with_session(args, "simulate", work)
+    return _with_session(args, "simulate", work, warm=True)
