@@ -48,7 +48,7 @@ class Worker:
             taken = self._take_counted(stamp_id)[0]
             self.stages["take"] += time.perf_counter() - t0
             if not self.warm.is_set():  # kernels still compiling: the input waits in the (bounded) queue
-                if stopping:  # estimating it would need the kernels: stop() counts what waits as not estimated
+                if stopping:  # estimating it would need the kernels: stop() logs what waits as not estimated
                     while any(self._take_counted(stamp_id)):
                         pass
                     return
