@@ -193,21 +193,16 @@ def test_two_instances_behind_a_router_split_bodies_and_answer_one_wildcard_quer
 def test_a_cold_start_answers_status_at_once_and_estimates_what_arrives_while_warming(tmp_path):
     """An empty numba cache (a fresh install, a new container): @status at once, "warming" until the kernels are
     compiled, and every pose sent meanwhile estimated once they are."""
-    import json
     import time
 
     listen = free_port()
     client = zenoh.open(config(listen=endpoint(listen)))  # the service connects to us: no reconnect back-off in the timing
     out = Collector(client, "posedot/cold/state")
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "POSEDOT_INSTANCE": "cold", "POSEDOT_ESTIMATOR__MODES": '["causal"]',
-           "POSEDOT_HISTORY__DIR": ""}
     start = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(free_port()), "--connect", endpoint(listen)],
-                            env=env, stderr=subprocess.DEVNULL)
+    proc = _cold_serve(tmp_path, "cold", listen, stderr=subprocess.DEVNULL)
     try:
         def health():
-            replies = [json.loads(r.ok.payload.to_string()) for r in client.get("posedot/@status", timeout=0.2) if r.ok]
-            return replies[0]["health"] if replies else None
+            return (st := _status(client)) and st["health"]
 
         first = wait_for(health, timeout=30, what="a first @status")
         # answered before the kernels compiled (minutes cold); the bound is loose for a loaded machine's imports
@@ -229,19 +224,14 @@ def test_a_cold_start_answers_status_at_once_and_estimates_what_arrives_while_wa
 
 def test_a_stop_while_warming_exits_at_once_and_says_what_it_did_not_estimate(tmp_path):
     """SIGTERM while the kernels compile (a container stopped early): exit 0 within seconds, not after the compile."""
-    import json
     import signal
 
     listen = free_port()
     client = zenoh.open(config(listen=endpoint(listen)))
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "POSEDOT_INSTANCE": "early", "POSEDOT_ESTIMATOR__MODES": '["causal"]',
-           "POSEDOT_HISTORY__DIR": ""}
-    proc = subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(free_port()), "--connect", endpoint(listen)],
-                            env=env, stderr=subprocess.PIPE, text=True)
+    proc = _cold_serve(tmp_path, "early", listen, stderr=subprocess.PIPE)
     try:
         def status():
-            replies = [json.loads(r.ok.payload.to_string()) for r in client.get("posedot/@status", timeout=0.2) if r.ok]
-            return replies[0] if replies else None
+            return _status(client)
 
         assert wait_for(status, timeout=30, what="a first @status")["health"] == "warming"
         t, p, q = _poses(10)
@@ -257,6 +247,20 @@ def test_a_stop_while_warming_exits_at_once_and_says_what_it_did_not_estimate(tm
     finally:
         stop_or_kill(proc)
         client.close()
+
+
+def _cold_serve(tmp_path, instance: str, connect_port: int, stderr) -> subprocess.Popen:
+    """`posedot serve` on an empty numba cache (as a fresh install), causal only, no durable history, connecting to us."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "POSEDOT_INSTANCE": instance, "POSEDOT_ESTIMATOR__MODES": '["causal"]',
+           "POSEDOT_HISTORY__DIR": ""}
+    return subprocess.Popen([sys.executable, "-m", "posedot", "serve", "--listen", endpoint(free_port()), "--connect", endpoint(connect_port)],
+                            env=env, stderr=stderr, text=True)
+
+
+def _status(client) -> dict | None:
+    """The first @status reply, decoded, or None (within 0.2 s)."""
+    replies = [json.loads(r.ok.payload.to_string()) for r in client.get("posedot/@status", timeout=0.2) if r.ok]
+    return replies[0] if replies else None
 
 
 def stop_or_kill(proc: subprocess.Popen) -> None:
@@ -287,8 +291,7 @@ def test_a_client_of_a_router_waits_for_it_instead_of_exiting():
         client = zenoh.open(config(connect=endpoint(port), mode="client"))
         settle(client, timeout=30)  # its @status answers through the router
     finally:
-        proc.terminate()
-        proc.wait(timeout=60)
+        stop_or_kill(proc)
         for s in (client, router):
             if s is not None:
                 s.close()
