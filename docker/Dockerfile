@@ -14,7 +14,7 @@ USER posedot
 # numba caches compiled kernels here instead of the read-only site-packages; they are compiled
 # now, at build, so that no container pays for it at start (the smoother's too: any query may ask for it)
 ENV NUMBA_CACHE_DIR=/home/posedot/.cache/numba
-RUN python -c "from posedot_service.warmup import warm_up; warm_up(smoother=True)"
+RUN python -c "from posedot_service.warmup import warm_up; warm_up()"
 # the durable history: a volume, so that a new container reads back what the last one kept
 ENV POSEDOT_HISTORY__DIR=/data
 USER root

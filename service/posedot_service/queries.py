@@ -176,7 +176,7 @@ class Queries:
                 self._refuse_rest(query)
                 return
             try:
-                self._reply(query)
+                self._reply(query, beat=(lambda: dog.beat(name)) if dog is not None else (lambda: None))
             except Exception as exc:  # noqa: BLE001 - a bad query must not stop the service
                 log.exception("query %s failed", query.selector)
                 query.reply_err(f"posedot: internal error answering {query.selector}: {exc}")
@@ -195,7 +195,9 @@ class Queries:
                 break
         self._queue.put(None)
 
-    def _reply(self, query: zenoh.Query) -> None:
+    def _reply(self, query: zenoh.Query, beat=lambda: None) -> None:
+        """Counts the replies before making any (past the cap: one reply_err, no work), then renders body by body,
+        beating the watchdog after each: a query over many bodies is long, not stalled."""
         key = str(query.key_expr)
         what = key.rsplit("/", 1)[-1]
         try:
@@ -206,22 +208,17 @@ class Queries:
         replies = []
         try:
             for track, data in self._snapshots(query, what, opts):
-                if data is not None:
-                    replies.extend(self._render(track, what, data, opts))
+                replies.extend(self._render(track, what, data, opts))
+                beat()
         except QueryLimit as exc:
             query.reply_err(f"posedot: {query.selector}: {exc}")
-            return
-        if len(replies) > opts.cap:
-            query.reply_err(
-                f"posedot: {query.selector} matches {len(replies)} replies, over the server's cap of {opts.cap}; "
-                f"narrow _time or ask with limit=N (N <= {opts.cap})"
-            )
             return
         for k, payload in replies[: opts.limit]:
             query.reply(k, payload, encoding=_MSGPACK)
 
     def _snapshots(self, query, what: str, opts: QueryOptions) -> list:
-        """[(track, data)] of the bodies the query names, copied out of the store after folding what is pending."""
+        """[(track, data)] of the bodies the query names, copied out of the store after folding what is pending: only
+        as much as the first opts.limit replies need. QueryLimit past the cap."""
         store = self.store
         with self._lock:
             poses, estimates, names = store.take_pending()
@@ -230,7 +227,17 @@ class Queries:
             store.lock.acquire()
         try:
             store.fold(poses, estimates, names)
-            return [(track, store.snapshot(track, what, opts, self.settings.estimator.modes[0])) for track in tracks]
+            mode = self.settings.estimator.modes[0]
+            counts = [store.reply_count(track, what, opts, mode) for track in tracks]
+            if sum(counts) > opts.cap:
+                raise QueryLimit(f"it matches {sum(counts)} replies, over the server's cap of {opts.cap}; "
+                                 f"narrow _time or ask with limit=N (N <= {opts.cap})")
+            out, budget = [], opts.limit
+            for track, count in zip(tracks, counts):
+                if budget > 0 and count > 0:
+                    out.append((track, store.snapshot(track, what, opts, mode, budget)))
+                    budget -= count
+            return out
         finally:
             store.lock.release()
 

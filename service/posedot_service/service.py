@@ -162,7 +162,7 @@ class Service(Worker):
         """Compiles the kernels (seconds on a cold cache) while zenoh and @status already run; input waits in the queue."""
         started = time.monotonic()
         try:
-            warm_up(smoother=self.settings.estimator.method == "smoother")
+            warm_up()
         except Exception:  # noqa: BLE001 - a kernel that did not warm compiles at its first use instead
             log.exception("warm-up failed; kernels compile at first use")
         try:

@@ -8,6 +8,7 @@ import numpy as np
 
 import posedot
 from posedot.regression import N_OUT, OUT_VALID, OUTPUTS
+from posedot.timebase import seconds
 
 from .config import HistorySettings
 from .disk_writer import slot_name
@@ -163,37 +164,68 @@ class Store:
         finally:
             self.lock.release()
 
-    def snapshot(self, track, what: str, opts: QueryOptions, default_mode: str):
-        """Copy what a query needs out of the histories (under lock): (kind, keys, rows, extra) or None."""
+    # -- what queries take (under lock) ------------------------------------------------
+    def reply_count(self, track, what: str, opts: QueryOptions, default_mode: str) -> int:
+        """How many replies this body's part of the query renders: counted before any is made, so that a query
+        past the cap is refused without doing its work."""
+        sl, present = self._targets(track, what, opts, default_mode)
+        if present is None:
+            return sl.stop - sl.start
+        return int(present.any()) if opts.instant is not None else int(np.count_nonzero(present))
+
+    def snapshot(self, track, what: str, opts: QueryOptions, default_mode: str, budget=np.inf):
+        """Copy what a query needs out of the histories: (kind, keys, rows, extra) or None. budget: the replies still
+        wanted (the first in time order), so that a query with a limit does the work of those only."""
+        slot = track.slot
+        sl, present = self._targets(track, what, opts, default_mode)
+        if sl.stop <= sl.start:
+            return None
+        if what in ("state", "pose"):
+            sl = slice(sl.start, int(min(sl.stop, sl.start + budget)))
+            if what == "pose":
+                poses = self.poses[track.ns]
+                return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
+            mode = opts.mode or default_mode
+            hist = self.estimates[(mode, track.ns)]
+            return ("state", hist.keys(slot)[sl].copy(), hist.rows(slot)[sl].copy(), mode)
+        # estimate: the raw poses around the targets, re-estimated outside the lock
+        poses = self.poses[track.ns]
+        if opts.instant is None:
+            margin = _margin(poses, slot, opts)
+            start, end = (-np.inf, np.inf) if opts.time is None else (opts.time.start, opts.time.end)
+            targets = np.flatnonzero(present)
+            if len(targets) > budget:  # the poses past the last wanted target's reach change none of the wanted
+                end = float(seconds(poses.keys(slot)[sl.start + targets[int(budget) - 1] :][:1])[0])
+            sl = poses.select(slot, TimeRange(start - margin, end + margin))
+        return ("estimate", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), track.imu)
+
+    def _targets(self, track, what: str, opts: QueryOptions, default_mode: str):
+        """(slice, None): the rows a state or pose query renders; (slice, present): the poses about an estimate's
+        targets, and which of them are targets (with t=, the one nearest that instant answers)."""
         slot = track.slot
         if what == "state":
-            mode = opts.mode or default_mode
-            hist = self.estimates.get((mode, track.ns))
+            hist = self.estimates.get((opts.mode or default_mode, track.ns))
             if hist is None or hist.count(slot) == 0:
-                return None
+                return slice(0, 0), None
             n = hist.count(slot)
-            sl = slice(n - 1, n) if opts.time is None else hist.select(slot, opts.time)
-            return ("state", hist.keys(slot)[sl].copy(), hist.rows(slot)[sl].copy(), mode)
+            return (slice(n - 1, n) if opts.time is None else hist.select(slot, opts.time)), None
         poses = self.poses.get(track.ns)
         if poses is None or poses.count(slot) == 0:
-            return None
-        if what == "pose":
-            sl = slice(None) if opts.time is None else poses.select(slot, opts.time)
-            return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
-        # estimate: raw poses around the range, re-estimated outside the lock
-        # poses past a window's reach change nothing, so the margin is generous: exactly one window left out, by
-        # rounding, the pose on its edge (the first causal estimate of a range came out of one sample fewer)
-        if opts.window is None and opts.window_samples is None:  # the service's smoother
-            margin = opts.smoother_margin
-        elif opts.window_samples is None:
-            margin = 1.5 * opts.window + sample_margin(poses.keys(slot), 2)
+            return slice(0, 0), (None if what == "pose" else np.zeros(0, bool))
+        if opts.instant is not None and what == "estimate":
+            margin = _margin(poses, slot, opts)
+            sl = poses.select(slot, TimeRange(opts.instant - margin, opts.instant + margin))
         else:
-            margin = sample_margin(poses.keys(slot), 2 * opts.window_samples + 2)
-        if opts.instant is not None:
-            rng = TimeRange(opts.instant - margin, opts.instant + margin)
-        elif opts.time is not None:
-            rng = TimeRange(opts.time.start - margin, opts.time.end + margin)
-        else:
-            rng = TimeRange()
-        sl = poses.select(slot, rng)
-        return ("estimate", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), track.imu)
+            sl = slice(0, poses.count(slot)) if opts.time is None else poses.select(slot, opts.time)
+        return sl, (None if what == "pose" else poses.rows(slot)[sl, 7] > 0)
+
+
+def _margin(poses, slot: int, opts: QueryOptions) -> float:
+    """Seconds of poses each side of a re-estimate's targets that make their estimates what the whole history gives."""
+    # poses past a window's reach change nothing, so the margin is generous: exactly one window left out, by
+    # rounding, the pose on its edge (the first causal estimate of a range came out of one sample fewer)
+    if opts.window is None and opts.window_samples is None:  # the service's smoother
+        return opts.smoother_margin
+    if opts.window_samples is None:
+        return 1.5 * opts.window + sample_margin(poses.keys(slot), 2)
+    return sample_margin(poses.keys(slot), 2 * opts.window_samples + 2)

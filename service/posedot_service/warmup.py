@@ -13,17 +13,20 @@ from .bodies import SlotBytes, count_seq_gaps, number_per_slot
 from .history import Histories
 
 
-def warm_up(smoother: bool = False) -> None:
-    """Load the compiled kernels now, so that the first poses do not wait for them (the smoother's too, if used)."""
+def warm_up() -> None:
+    """Load the compiled kernels now, so that the first poses do not wait for them.
+
+    The smoother's too, whatever the service's own method: a re-estimate may ask for it (method=smoother), and
+    compiling it in a query thread (a minute on a fresh install) would hold that thread past the watchdog.
+    """
     t = np.arange(40) / 100.0
     p, q = np.zeros((40, 3)), np.tile([1.0, 0, 0, 0], (40, 1))
     for mode in ("centered", "causal"):
         for keys in (t, (t * 1e9).astype(np.int64)):
-            if smoother:
-                engine = MultiSmoother(2, mode=mode, ns=keys.dtype.kind == "i", capacity=8)
-                engine.push(np.zeros(40, np.int64), keys, p, q)
-                engine.flush()
-                posedot.estimate(keys, p, q, mode=mode, method="smoother")
+            engine = MultiSmoother(2, mode=mode, ns=keys.dtype.kind == "i", capacity=8)
+            engine.push(np.zeros(40, np.int64), keys, p, q)
+            engine.flush()
+            posedot.estimate(keys, p, q, mode=mode, method="smoother")
             engine = MultiStreamingEstimator(2, window=0.1, mode=mode, ns=keys.dtype.kind == "i", capacity=8)
             _, est, _ = engine.push(np.zeros(40, np.int64), keys, p, q)
             engine.flush()
