@@ -14,7 +14,7 @@ from posedot_service.bodies import Bodies, name_problem
 from posedot_service.config import load_settings
 from posedot_service.decoder import FRAME, POSE, Decoder
 from posedot_service.logs import RateLimitedLog
-from posedot_service.queries import QueryOptions
+from posedot_service.query_options import QueryOptions
 
 MP, JS = "application/msgpack", "application/json"
 GOOD = {"p": [0.0, 0.0, 0.0], "q": [1.0, 0.0, 0.0, 0.0]}

@@ -1,4 +1,4 @@
-"""Queries: their parameters, the conversions between history rows and estimates, and the answers."""
+"""Queries: the answers, and the conversions between history rows and estimates (their parameters: query_options)."""
 
 from __future__ import annotations
 
@@ -6,19 +6,18 @@ import json
 import logging
 import math
 import queue
-from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
 import posedot
 from posedot.regression import N_OUT
-from posedot.smoother_settings import settle_time
 from posedot.timebase import seconds
 
 from . import wire
 from .config import Settings
-from .timerange import TimeRange, parse_range, parse_time
+from .query_options import QueryLimit, QueryOptions, check_parameters
+from .timerange import parse_time
 
 log = logging.getLogger("posedot.service")
 _MSGPACK = zenoh.Encoding(wire.MSGPACK)
@@ -31,85 +30,6 @@ def rows_to_estimates(keys, rows, estimator, mode) -> posedot.Estimates:
         keys, rows[:, N_OUT + 1 : N_OUT + 4], rows[:, N_OUT + 4 : N_OUT + 8], rows[:, :N_OUT], rows[:, N_OUT].astype(np.int64),
         estimator.span(mode), mode, estimator.window_samples or 0, method=estimator.method,
     )
-
-
-def sample_margin(keys, samples: int) -> float:
-    """Seconds that a window of this many samples spans, from the body's median step."""
-    step = np.median(np.diff(seconds(keys[-1000:]))) if len(keys) > 1 else 0.0
-    return float(samples * step) if np.isfinite(step) and step > 0 else 0.0
-
-
-@dataclass
-class QueryOptions:
-    time: TimeRange | None
-    limit: int
-    cap: int
-    mode: str | None  # state: which estimator's history
-    window: float | None  # estimate: window to re-estimate with (seconds) ...
-    window_samples: int | None  # ... or samples
-    est_mode: str
-    instant: float | None
-    smoother_margin: float = 0.0  # estimate with the smoother: poses from this much before the range (settle_time)
-    method: str = "window"  # estimate: the re-estimate's method
-
-    @classmethod
-    def parse(cls, params, settings: Settings) -> "QueryOptions":
-        cap = settings.history.query_cap
-        get = params.get
-        time_range = parse_range(get("_time")) if get("_time") else None
-        limit = cap
-        if get("limit"):
-            try:
-                limit = int(get("limit"))
-            except ValueError:
-                raise ValueError(f"limit={get('limit')!r} is not a whole number") from None
-            if limit < 1:
-                raise ValueError("limit must be at least 1")
-            if limit > cap:
-                raise ValueError(f"limit={limit} is over the server's cap of {cap}")
-        mode = get("mode")
-        if mode is not None and mode not in ("centered", "causal"):
-            raise ValueError(f"mode={mode!r}: expected centered or causal")
-        e = settings.estimator
-        method, window, window_samples, margin = _reestimate_method(get("method"), get("window"), settings)
-        instant = parse_time(get("t")) if get("t") else None
-        # with limit, the first N in time order are returned, so the cap cannot be exceeded
-        return cls(time_range, limit, cap if not get("limit") else math.inf, mode, window, window_samples,
-                   mode or e.modes[0], instant, margin, method)
-
-
-def _reestimate_method(method, window_text, settings: Settings) -> tuple:
-    """(method, window, window_samples, smoother_margin) of a re-estimate: the service's own unless asked otherwise.
-
-    window= asks for the window method; method=window without it takes the service's window
-    (0.1 s on a smoother service), method=smoother the service's lag and smoothing (the defaults on a window service).
-    """
-    e = settings.estimator
-    if method is not None and method not in ("window", "smoother"):
-        raise ValueError(f"method={method!r}: expected window or smoother")
-    if window_text and method == "smoother":
-        raise ValueError("window= is a setting of method=window; the smoother re-estimates with the service's lag and smoothing")
-    method = method or ("window" if window_text else e.method)
-    if method == "smoother":
-        own = e.method == "smoother"
-        return method, None, None, settle_time(e.smoothing if own else None, e.span("centered") if own else None,
-                                               e.max_lag if own else None)
-    window, window_samples = (e.window, e.window_samples) if e.method == "window" else (0.1, None)
-    if window_text:
-        window_samples = None
-        try:
-            window = float(window_text)
-        except ValueError:
-            window = -1.0
-        if not (window > 0 and math.isfinite(window)):
-            raise ValueError(f"window={window_text!r} is not a positive number of seconds")
-        if window > settings.history.max_reestimate_window:
-            raise ValueError(f"window={window:g} is over the server's max_reestimate_window of {settings.history.max_reestimate_window:g} s")
-    return method, window, window_samples, 0.0
-
-
-class QueryLimit(ValueError):
-    """A query past one of the server's limits; the message names it."""
 
 
 class Queries:
@@ -133,22 +53,25 @@ class Queries:
     def has_work(self) -> bool:
         return not self._queue.empty()
 
-    def on_query(self, query: zenoh.Query) -> None:
-        if self._queue.qsize() >= MAX_WAITING:
-            query.reply_err(f"posedot: too many queries in progress ({MAX_WAITING} waiting), try again")
-            return
-        self._queue.put(query)
+    def on_query(self, what: str):
+        """zenoh's callback of the `<prefix>/*/<what>` queryable. Each answers for its own kind under its own keys,
+        so that a wildcard (`posedot/**`, `posedot/b/*`) gets the states, the poses and the re-estimates apart."""
+        def enqueue(query: zenoh.Query) -> None:
+            if self._queue.qsize() >= MAX_WAITING:
+                query.reply_err(f"posedot: too many queries in progress ({MAX_WAITING} waiting), try again")
+                return
+            self._queue.put((what, query))
+        return enqueue
 
     def on_status(self, query: zenoh.Query) -> None:
         """@status, in zenoh's callback: within 100 ms even while the worker holds the lock (then marked busy)."""
         try:
             text = query.parameters.get("since")
             try:
-                since = parse_time(text) if text else None
-                if since is not None and not math.isfinite(since):
-                    raise ValueError(f"{text!r} is not a finite time")
+                check_parameters(query.parameters, "@status")
+                since = _since(text)
             except ValueError as exc:
-                query.reply_err(f"posedot: {query.selector}: since: {exc}")
+                query.reply_err(f"posedot: {query.selector}: {exc}")
                 return
             query.reply(str(query.key_expr), json.dumps(self._status(since, 0.05)), encoding=_JSON)
         except Exception as exc:  # noqa: BLE001 - zenoh's thread must get its callback back
@@ -169,38 +92,38 @@ class Queries:
         while True:
             if dog is not None:
                 dog.waiting(name)
-            query = self._queue.get()
+            item = self._queue.get()
             if dog is not None:
                 dog.beat(name)
-            if query is None or not running.is_set():
-                self._refuse_rest(query)
+            if item is None or not running.is_set():
+                self._refuse_rest(item)
                 return
+            what, query = item
             try:
-                self._reply(query, beat=(lambda: dog.beat(name)) if dog is not None else (lambda: None))
+                self._reply(what, query, beat=(lambda: dog.beat(name)) if dog is not None else (lambda: None))
             except Exception as exc:  # noqa: BLE001 - a bad query must not stop the service
                 log.exception("query %s failed", query.selector)
                 query.reply_err(f"posedot: internal error answering {query.selector}: {exc}")
             finally:
                 query.drop()
 
-    def _refuse_rest(self, query) -> None:
+    def _refuse_rest(self, item) -> None:
         """Stopping: this query (if any) and every one waiting get a reply_err; then the next thread is woken to stop."""
         while True:
-            if query is not None:
-                query.reply_err("posedot: shutting down")
-                query.drop()
+            if item is not None:
+                item[1].reply_err("posedot: shutting down")
+                item[1].drop()
             try:
-                query = self._queue.get_nowait()
+                item = self._queue.get_nowait()
             except queue.Empty:
                 break
         self._queue.put(None)
 
-    def _reply(self, query: zenoh.Query, beat=lambda: None) -> None:
+    def _reply(self, what: str, query: zenoh.Query, beat=lambda: None) -> None:
         """Counts the replies before making any (past the cap: one reply_err, no work), then renders body by body,
         beating the watchdog after each: a query over many bodies is long, not stalled."""
-        key = str(query.key_expr)
-        what = key.rsplit("/", 1)[-1]
         try:
+            check_parameters(query.parameters, what)
             opts = QueryOptions.parse(query.parameters, self.settings)
         except ValueError as exc:
             query.reply_err(f"posedot: {query.selector}: {exc}")
@@ -289,3 +212,14 @@ class Queries:
         sub = est.take(np.asarray(idx, dtype=np.int64))
         reading = imu.measure(sub) if imu is not None else None
         return [(out_key, payload) for payload in wire.pack_states_many(sub, [track.tail] * len(sub), reading)]
+
+
+def _since(text):
+    """@status's since= in seconds, or None."""
+    try:
+        since = parse_time(text) if text else None
+        if since is not None and not math.isfinite(since):
+            raise ValueError(f"{text!r} is not a finite time")
+    except ValueError as exc:
+        raise ValueError(f"since: {exc}") from None
+    return since

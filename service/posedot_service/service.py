@@ -107,7 +107,7 @@ class Service(Worker):
             self.input.add_input(kind, sub.handler, encoding)
             self._subscribers.append(sub)
         for what in ("state", "estimate", "pose"):
-            self._declared.append(z.declare_queryable(f"{self.prefix}/*/{what}", self.queries.on_query))
+            self._declared.append(z.declare_queryable(f"{self.prefix}/*/{what}", self.queries.on_query(what)))
         # @status on a path of its own: answered in zenoh's callback, whatever the query threads do
         self._declared.append(z.declare_queryable(f"{self.prefix}/@status", self.queries.on_status))
         self.outputs.declare_frames()

@@ -13,7 +13,7 @@ from posedot.timebase import seconds
 from .config import HistorySettings
 from .disk_writer import slot_name
 from .history import Histories
-from .queries import QueryOptions, sample_margin
+from .query_options import QueryOptions, sample_margin
 from .timerange import TimeRange
 
 EST_WIDTH = N_OUT + 1 + 7 + 1  # solved row, n, p, q, seq
