@@ -57,9 +57,13 @@ def test_a_wildcard_over_the_kinds_gets_each_under_its_own_key(body):
     ("posedot/b/estimate?_time=[..];_time=[1..2]", "_time is given twice"),
     ("posedot/b/state?limit=3;limit=4", "limit is given twice"),
     ("posedot/@status?sinc=now()", "@status takes no parameter 'sinc' (it takes since)"),
+    ("posedot/b/state?mode=centered", "mode=centered: this service estimates causal only ([estimator] modes)"),
+    ("posedot/b/state?_time=[nan..]", "'nan' is not a time"),
+    ("posedot/b/estimate?t=nan", "'nan' is not a time"),
 ])
 def test_a_parameter_the_path_does_not_take_is_refused_by_name(body, sel, says):
-    """Before, it was ignored: state?t=5 answered the latest state, estimate?window_samples=11 the service's window."""
+    """Before, it was ignored: state?t=5 answered the latest state, estimate?window_samples=11 the service's window; a
+    mode the service does not run, or a NaN time, answered nothing."""
     client = body[0]
     ok, err = get(client, sel)
     assert not ok and len(err) == 1 and says in err[0], err

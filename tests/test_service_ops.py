@@ -149,7 +149,7 @@ def test_time_ranges():
     assert (r.start, r.end) == (10.0, 10.5)
     assert parse_time("2023-11-14T22:13:20Z") == 1_700_000_000.0
     assert parse_time("now(+1h)", now=0.0) == 3600.0
-    for bad in ("1..2", "[a..b]", "[1;x]", "[1,2]"):
+    for bad in ("1..2", "[a..b]", "[1;x]", "[1,2]", "[nan..]", "[..NaN]", "[nan;1s]"):  # a NaN bound selected nothing, silently
         with pytest.raises(ValueError):
             parse_range(bad)
 

@@ -124,7 +124,7 @@ class Queries:
         beating the watchdog after each: a query over many bodies is long, not stalled."""
         try:
             check_parameters(query.parameters, what)
-            opts = QueryOptions.parse(query.parameters, self.settings)
+            opts = QueryOptions.parse(query.parameters, self.settings, what)
         except ValueError as exc:
             query.reply_err(f"posedot: {query.selector}: {exc}")
             return

@@ -56,7 +56,7 @@ class QueryOptions:
     method: str = "window"  # estimate: the re-estimate's method
 
     @classmethod
-    def parse(cls, params, settings: Settings) -> "QueryOptions":
+    def parse(cls, params, settings: Settings, what: str = "estimate") -> "QueryOptions":
         cap = settings.history.query_cap
         get = params.get
         time_range = parse_range(get("_time")) if get("_time") else None
@@ -74,6 +74,9 @@ class QueryOptions:
         if mode is not None and mode not in ("centered", "causal"):
             raise ValueError(f"mode={mode!r}: expected centered or causal")
         e = settings.estimator
+        if what == "state" and mode is not None and mode not in e.modes:  # its history is empty, not the answer
+            raise ValueError(f"mode={mode}: this service estimates {' and '.join(e.modes)} only ([estimator] modes); "
+                             f"estimate?mode={mode} re-estimates from the poses")
         method, window, window_samples, margin = _reestimate_method(get("method"), get("window"), settings)
         instant = parse_time(get("t")) if get("t") else None
         # with limit, the first N in time order are returned, so the cap cannot be exceeded

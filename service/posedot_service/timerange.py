@@ -45,9 +45,13 @@ def parse_time(text: str, now: float | None = None) -> float:
         base = time.time() if now is None else now
         return base + (parse_duration(inner) if inner else 0.0)
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         pass
+    else:
+        if value != value:  # a NaN bound would select nothing, silently
+            raise ValueError(f"{text!r} is not a time")
+        return value
     try:
         return datetime.fromisoformat(text.replace("Z", "+00:00")).timestamp()
     except ValueError:
