@@ -151,14 +151,15 @@ class Queries:
         try:
             store.fold(poses, estimates, names)
             mode = self.settings.estimator.modes[0]
-            counts = [store.reply_count(track, what, opts, mode) for track in tracks]
+            targets = [store.targets(track, what, opts, mode) for track in tracks]
+            counts = [store.reply_count(t, opts) for t in targets]
             if sum(counts) > opts.cap:
                 raise QueryLimit(f"it matches {sum(counts)} replies, over the server's cap of {opts.cap}; "
                                  f"narrow _time or ask with limit=N (N <= {opts.cap})")
             out, budget = [], opts.limit
-            for track, count in zip(tracks, counts):
+            for track, where, count in zip(tracks, targets, counts):
                 if budget > 0 and count > 0:
-                    out.append((track, store.snapshot(track, what, opts, mode, budget)))
+                    out.append((track, store.snapshot(track, what, opts, mode, where, budget)))
                     budget -= count
             return out
         finally:

@@ -165,41 +165,7 @@ class Store:
             self.lock.release()
 
     # -- what queries take (under lock) ------------------------------------------------
-    def reply_count(self, track, what: str, opts: QueryOptions, default_mode: str) -> int:
-        """How many replies this body's part of the query renders: counted before any is made, so that a query
-        past the cap is refused without doing its work."""
-        sl, present = self._targets(track, what, opts, default_mode)
-        if present is None:
-            return sl.stop - sl.start
-        return int(present.any()) if opts.instant is not None else int(np.count_nonzero(present))
-
-    def snapshot(self, track, what: str, opts: QueryOptions, default_mode: str, budget=np.inf):
-        """Copy what a query needs out of the histories: (kind, keys, rows, extra) or None. budget: the replies still
-        wanted (the first in time order), so that a query with a limit does the work of those only."""
-        slot = track.slot
-        sl, present = self._targets(track, what, opts, default_mode)
-        if sl.stop <= sl.start:
-            return None
-        if what in ("state", "pose"):
-            sl = slice(sl.start, int(min(sl.stop, sl.start + budget)))
-            if what == "pose":
-                poses = self.poses[track.ns]
-                return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
-            mode = opts.mode or default_mode
-            hist = self.estimates[(mode, track.ns)]
-            return ("state", hist.keys(slot)[sl].copy(), hist.rows(slot)[sl].copy(), mode)
-        # estimate: the raw poses around the targets, re-estimated outside the lock
-        poses = self.poses[track.ns]
-        if opts.instant is None:
-            margin = _margin(poses, slot, opts)
-            start, end = (-np.inf, np.inf) if opts.time is None else (opts.time.start, opts.time.end)
-            targets = np.flatnonzero(present)
-            if len(targets) > budget:  # the poses past the last wanted target's reach change none of the wanted
-                end = float(seconds(poses.keys(slot)[sl.start + targets[int(budget) - 1] :][:1])[0])
-            sl = poses.select(slot, TimeRange(start - margin, end + margin))
-        return ("estimate", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), track.imu)
-
-    def _targets(self, track, what: str, opts: QueryOptions, default_mode: str):
+    def targets(self, track, what: str, opts: QueryOptions, default_mode: str):
         """(slice, None): the rows a state or pose query renders; (slice, present): the poses about an estimate's
         targets, and which of them are targets (with t=, the one nearest that instant answers)."""
         slot = track.slot
@@ -218,6 +184,42 @@ class Store:
         else:
             sl = slice(0, poses.count(slot)) if opts.time is None else poses.select(slot, opts.time)
         return sl, (None if what == "pose" else poses.rows(slot)[sl, 7] > 0)
+
+    @staticmethod
+    def reply_count(targets, opts: QueryOptions) -> int:
+        """How many replies a body's targets render: counted before any is made, so that a query past the cap is
+        refused without doing its work."""
+        sl, present = targets
+        if present is None:
+            return sl.stop - sl.start
+        return int(present.any()) if opts.instant is not None else int(np.count_nonzero(present))
+
+    def snapshot(self, track, what: str, opts: QueryOptions, default_mode: str, targets, budget=np.inf):
+        """Copy what a query needs out of the histories: (kind, keys, rows, extra) or None. targets: the body's, as
+        targets() gave them; budget: the replies still wanted (the first in time order), so that a query with a
+        limit does the work of those only."""
+        slot = track.slot
+        sl, present = targets
+        if sl.stop <= sl.start:
+            return None
+        if what in ("state", "pose"):
+            sl = slice(sl.start, int(min(sl.stop, sl.start + budget)))
+            if what == "pose":
+                poses = self.poses[track.ns]
+                return ("pose", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), None)
+            mode = opts.mode or default_mode
+            hist = self.estimates[(mode, track.ns)]
+            return ("state", hist.keys(slot)[sl].copy(), hist.rows(slot)[sl].copy(), mode)
+        # estimate: the raw poses around the targets, re-estimated outside the lock
+        poses = self.poses[track.ns]
+        if opts.instant is None:
+            margin = _margin(poses, slot, opts)
+            start, end = (-np.inf, np.inf) if opts.time is None else (opts.time.start, opts.time.end)
+            wanted = np.flatnonzero(present)
+            if len(wanted) > budget:  # the poses past the last wanted target's reach change none of the wanted
+                end = float(seconds(poses.keys(slot)[sl.start + wanted[int(budget) - 1]]))
+            sl = poses.select(slot, TimeRange(start - margin, end + margin))
+        return ("estimate", poses.keys(slot)[sl].copy(), poses.rows(slot)[sl].copy(), track.imu)
 
 
 def _margin(poses, slot: int, opts: QueryOptions) -> float:
