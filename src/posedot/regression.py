@@ -138,15 +138,16 @@ def _estimate_block_range(keys, unit, x, lo, hi, b_start, b_end, b0, b1, h, narr
         i0, i1 = b_start[b], b_end[b]
         base = lo[i0]
         anchor = (i0 + i1 - 1) // 2
+        x_anchor = x[anchor]
         pre[0] = 0.0
-        prefix_sums(keys, unit, x, base, hi[i1 - 1], keys[anchor], x[anchor], inv_h, pre)
+        prefix_sums(keys, unit, x, base, hi[i1 - 1], keys[anchor], x_anchor, inv_h, pre)
         for i in range(i0, i1):
             direct = is_narrow(keys, unit, lo[i], hi[i], h, narrow_n)
             if not direct:
                 top, bottom = pre[hi[i] - base], pre[lo[i] - base]
                 for f in range(N_FEATURES):
                     sums[f] = top[f] - bottom[f]
-                direct = cancelled(sums, top[SQUARES[0]], top[SQUARES[1]], top[SQUARES[2]]) or off_anchor(sums, x[anchor])
+                direct = cancelled(sums, top[SQUARES[0]], top[SQUARES[1]], top[SQUARES[2]]) or off_anchor(sums, x_anchor)
             if direct:
                 direct_sums(keys, unit, x, lo[i], hi[i], i, inv_h, sums, y)
                 delta = 0.0
